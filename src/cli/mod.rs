@@ -1,0 +1,18 @@
+//! One module per subcommand: clap arguments, validation, and the call into the library.
+
+pub mod bench_planner;
+pub mod bench_smoother;
+pub mod scenario;
+pub mod sitl;
+pub mod solve;
+
+use clap::Subcommand;
+
+/// `sightline bench ...`
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Batch solves on the standard datasets and a 5,000-keyframe online landmark sequence.
+    Smoother(bench_smoother::BenchSmootherArgs),
+    /// 1,000 candidates × 30 steps on a seeded map; fast path against naive re-factorisation.
+    Planner(bench_planner::BenchPlannerArgs),
+}

@@ -1,0 +1,12 @@
+//! `sightline scenario`: arguments and wiring. (Being built; see the issue tracker.)
+
+use std::process::ExitCode;
+
+/// Arguments.
+#[derive(clap::Args, Debug)]
+pub struct ScenarioArgs {}
+
+/// Runs the subcommand.
+pub fn run(_args: ScenarioArgs) -> anyhow::Result<ExitCode> {
+    anyhow::bail!("this subcommand is not built yet")
+}

@@ -1,0 +1,279 @@
+//! The factor interface the solvers consume, noise models and robust kernels.
+
+use std::fmt;
+
+use nalgebra::{DMatrix, DVector};
+
+use super::error::EstimationError;
+use super::key::Key;
+use super::values::Values;
+
+/// A factor linearised at a point: whitened residual `b` and whitened Jacobians `A_k`, so that
+/// the factor's cost near the point is `‖b + Σ_k A_k δ_k‖²` (δ_k in each key's tangent space).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinearFactor {
+    /// Keys, in the factor's order.
+    pub keys: Vec<Key>,
+    /// Whitened (and robust-reweighted) residual.
+    pub b: DVector<f64>,
+    /// One `dim × dim(key)` block per key.
+    pub jacobians: Vec<DMatrix<f64>>,
+}
+
+/// A nonlinear factor: a term `‖r(x)‖²_Σ` (or its robust version) of the negative log posterior.
+pub trait Factor: Send + Sync + fmt::Debug {
+    /// Keys of the variables this factor touches.
+    fn keys(&self) -> &[Key];
+    /// Residual dimension.
+    fn dim(&self) -> usize;
+    /// Linearise at `values`.
+    fn linearize(&self, values: &Values) -> Result<LinearFactor, EstimationError>;
+    /// This factor's chi2 contribution at `values`: `‖r‖²_Σ`, or `2ρ(‖r‖_Σ)` under a robust
+    /// kernel (twice GTSAM's `error()`).
+    fn chi2(&self, values: &Values) -> Result<f64, EstimationError>;
+}
+
+/// A residual function with analytic Jacobians, before whitening.
+pub trait Residual: Send + Sync + fmt::Debug + 'static {
+    /// Keys, in the order of the Jacobian blocks.
+    fn keys(&self) -> &[Key];
+    /// Residual dimension.
+    fn dim(&self) -> usize;
+    /// The unwhitened error `r(x)` and, when `jacobians` is given, `∂r/∂δ_k` for each key
+    /// (the vector is cleared and filled with one `dim × dim(key)` matrix per key).
+    fn evaluate(
+        &self,
+        values: &Values,
+        jacobians: Option<&mut Vec<DMatrix<f64>>>,
+    ) -> Result<DVector<f64>, EstimationError>;
+}
+
+/// Gaussian noise model, stored as the square-root information `R` (`RᵀR = Σ⁻¹`, upper
+/// triangular), so whitening is `R·r`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NoiseModel {
+    sqrt_information: DMatrix<f64>,
+}
+
+impl NoiseModel {
+    /// Same sigma on every one of `dim` components.
+    pub fn isotropic(dim: usize, sigma: f64) -> Result<Self, EstimationError> {
+        Self::diagonal(&vec![sigma; dim])
+    }
+
+    /// Independent components with the given sigmas.
+    pub fn diagonal(sigmas: &[f64]) -> Result<Self, EstimationError> {
+        if let Some(s) = sigmas.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+            return Err(EstimationError::Invalid(format!("noise sigma must be finite and > 0, got {s}")));
+        }
+        let d = DVector::from_iterator(sigmas.len(), sigmas.iter().map(|s| 1.0 / s));
+        Ok(NoiseModel { sqrt_information: DMatrix::from_diagonal(&d) })
+    }
+
+    /// From a full information matrix `Σ⁻¹` (symmetric positive definite).
+    pub fn from_information(information: DMatrix<f64>) -> Result<Self, EstimationError> {
+        if !information.is_square() || information.iter().any(|v| !v.is_finite()) {
+            return Err(EstimationError::Invalid("information matrix must be square and finite".into()));
+        }
+        let chol = information
+            .cholesky()
+            .ok_or_else(|| EstimationError::Invalid("information matrix is not positive definite".into()))?;
+        // Σ⁻¹ = L Lᵀ, so R = Lᵀ gives RᵀR = Σ⁻¹.
+        Ok(NoiseModel { sqrt_information: chol.l().transpose() })
+    }
+
+    /// From a full covariance matrix `Σ` (symmetric positive definite).
+    pub fn from_covariance(covariance: DMatrix<f64>) -> Result<Self, EstimationError> {
+        let inv = covariance
+            .clone()
+            .cholesky()
+            .ok_or_else(|| EstimationError::Invalid("covariance matrix is not positive definite".into()))?
+            .inverse();
+        Self::from_information(inv)
+    }
+
+    /// Residual dimension.
+    pub fn dim(&self) -> usize {
+        self.sqrt_information.nrows()
+    }
+
+    /// The square-root information `R`.
+    pub fn sqrt_information(&self) -> &DMatrix<f64> {
+        &self.sqrt_information
+    }
+
+    /// `R · r`.
+    pub fn whiten(&self, r: &DVector<f64>) -> DVector<f64> {
+        &self.sqrt_information * r
+    }
+
+    /// `R · H` for a Jacobian block.
+    pub fn whiten_matrix(&self, h: &DMatrix<f64>) -> DMatrix<f64> {
+        &self.sqrt_information * h
+    }
+}
+
+/// An M-estimator applied to the whitened residual norm, as GTSAM's `noiseModel::mEstimator`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RobustKernel {
+    /// Huber: quadratic inside `k`, linear outside.
+    Huber {
+        /// Threshold on the whitened residual norm.
+        k: f64,
+    },
+    /// Cauchy: `ρ(x) = k²/2 · ln(1 + x²/k²)`.
+    Cauchy {
+        /// Scale on the whitened residual norm.
+        k: f64,
+    },
+}
+
+impl RobustKernel {
+    /// The loss `ρ(x)` of a whitened residual norm `x` (GTSAM's `loss`; `ρ(x) = x²/2` near 0).
+    pub fn loss(&self, x: f64) -> f64 {
+        match *self {
+            RobustKernel::Huber { k } => {
+                let a = x.abs();
+                if a <= k { 0.5 * x * x } else { k * a - 0.5 * k * k }
+            }
+            RobustKernel::Cauchy { k } => 0.5 * k * k * (1.0 + x * x / (k * k)).ln(),
+        }
+    }
+
+    /// The IRLS weight `w(x) = ρ'(x)/x`.
+    pub fn weight(&self, x: f64) -> f64 {
+        match *self {
+            RobustKernel::Huber { k } => {
+                let a = x.abs();
+                if a <= k { 1.0 } else { k / a }
+            }
+            RobustKernel::Cauchy { k } => 1.0 / (1.0 + x * x / (k * k)),
+        }
+    }
+}
+
+/// A [`Residual`] with a Gaussian noise model and an optional robust kernel: the factor type
+/// every measurement model is wrapped in.
+#[derive(Clone, Debug)]
+pub struct NoiseModelFactor<R: Residual> {
+    /// The measurement model.
+    pub residual: R,
+    /// Its noise.
+    pub noise: NoiseModel,
+    /// Optional robust kernel on the whitened residual.
+    pub robust: Option<RobustKernel>,
+}
+
+impl<R: Residual> NoiseModelFactor<R> {
+    /// A Gaussian factor.
+    pub fn new(residual: R, noise: NoiseModel) -> Result<Self, EstimationError> {
+        if noise.dim() != residual.dim() {
+            return Err(EstimationError::Invalid(format!(
+                "noise model has dimension {} but the residual has {}",
+                noise.dim(),
+                residual.dim()
+            )));
+        }
+        Ok(NoiseModelFactor { residual, noise, robust: None })
+    }
+
+    /// The same factor under a robust kernel.
+    pub fn with_robust(mut self, kernel: RobustKernel) -> Self {
+        self.robust = Some(kernel);
+        self
+    }
+
+    fn near(&self) -> Option<Key> {
+        self.residual.keys().first().copied()
+    }
+}
+
+impl<R: Residual> Factor for NoiseModelFactor<R> {
+    fn keys(&self) -> &[Key] {
+        self.residual.keys()
+    }
+
+    fn dim(&self) -> usize {
+        self.residual.dim()
+    }
+
+    fn linearize(&self, values: &Values) -> Result<LinearFactor, EstimationError> {
+        let mut jac = Vec::with_capacity(self.residual.keys().len());
+        let r = self.residual.evaluate(values, Some(&mut jac))?;
+        let mut b = self.noise.whiten(&r);
+        let mut jacobians: Vec<DMatrix<f64>> = jac.iter().map(|h| self.noise.whiten_matrix(h)).collect();
+        if let Some(kernel) = self.robust {
+            // GTSAM's Robust::WhitenSystem: scale the whitened system by sqrt(w(‖b‖)).
+            let s = kernel.weight(b.norm()).sqrt();
+            b *= s;
+            for j in &mut jacobians {
+                *j *= s;
+            }
+        }
+        if b.iter().chain(jacobians.iter().flat_map(|j| j.iter())).any(|v| !v.is_finite()) {
+            return Err(EstimationError::NonFinite { what: "factor linearisation", near: self.near() });
+        }
+        Ok(LinearFactor { keys: self.residual.keys().to_vec(), b, jacobians })
+    }
+
+    fn chi2(&self, values: &Values) -> Result<f64, EstimationError> {
+        let r = self.residual.evaluate(values, None)?;
+        let e = self.noise.whiten(&r).norm();
+        let chi2 = match self.robust {
+            Some(kernel) => 2.0 * kernel.loss(e),
+            None => e * e,
+        };
+        if !chi2.is_finite() {
+            return Err(EstimationError::NonFinite { what: "factor error", near: self.near() });
+        }
+        Ok(chi2)
+    }
+}
+
+/// A factor graph: an ordered list of factors.
+#[derive(Debug, Default)]
+pub struct Graph {
+    factors: Vec<Box<dyn Factor>>,
+}
+
+impl Graph {
+    /// An empty graph.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Appends a factor.
+    pub fn add(&mut self, factor: impl Factor + 'static) {
+        self.factors.push(Box::new(factor));
+    }
+
+    /// Appends a boxed factor.
+    pub fn add_boxed(&mut self, factor: Box<dyn Factor>) {
+        self.factors.push(factor);
+    }
+
+    /// The factors, in insertion order.
+    pub fn factors(&self) -> &[Box<dyn Factor>] {
+        &self.factors
+    }
+
+    /// Number of factors.
+    pub fn len(&self) -> usize {
+        self.factors.len()
+    }
+
+    /// Whether the graph has no factors.
+    pub fn is_empty(&self) -> bool {
+        self.factors.is_empty()
+    }
+
+    /// Total chi2 `Σ‖r‖²_Σ` at `values` (twice GTSAM's `graph.error()`).
+    pub fn chi2(&self, values: &Values) -> Result<f64, EstimationError> {
+        self.factors.iter().map(|f| f.chi2(values)).sum()
+    }
+
+    /// Moves the factors out (for handing a batch to an incremental smoother).
+    pub fn into_factors(self) -> Vec<Box<dyn Factor>> {
+        self.factors
+    }
+}

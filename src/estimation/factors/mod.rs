@@ -1,0 +1,1 @@
+//! Measurement models: priors, between factors, bearing–range and range–azimuth–elevation.

@@ -1,0 +1,17 @@
+//! The estimation core: variables, factors, the sparse smoother and marginals. Pure: no I/O,
+//! no clocks, no global state.
+
+pub mod error;
+pub mod factor;
+pub mod factors;
+pub mod geometry;
+pub mod key;
+pub mod manifold;
+pub mod values;
+
+pub use error::EstimationError;
+pub use factor::{Factor, Graph, LinearFactor, NoiseModel, NoiseModelFactor, Residual, RobustKernel};
+pub use geometry::{Point2, Point3, Pose2, Pose3, Rot3, UavPose, wrap_angle};
+pub use key::{Key, KeyKind};
+pub use manifold::Manifold;
+pub use values::{Values, Variable, VariableType};

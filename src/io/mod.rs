@@ -1,0 +1,1 @@
+//! Graph and trajectory files: g2o, GTSAM plain formats, TUM.

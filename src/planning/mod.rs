@@ -1,0 +1,1 @@
+//! Viewpoint-aware belief space planning (DESIGN §4). Pure.
