@@ -1,0 +1,1 @@
+//! The online smoother: `Smoother::update`, warm-started, staying at the batch optimum.

@@ -1,0 +1,1 @@
+//! Batch Gauss-Newton and Levenberg-Marquardt on the sparse normal equations.

@@ -1,0 +1,1 @@
+//! Seeded synthetic sequences: a drone-like 3-D landmark run that revisits its path.
