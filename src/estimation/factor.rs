@@ -64,22 +64,30 @@ impl NoiseModel {
     /// Independent components with the given sigmas.
     pub fn diagonal(sigmas: &[f64]) -> Result<Self, EstimationError> {
         if let Some(s) = sigmas.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-            return Err(EstimationError::Invalid(format!("noise sigma must be finite and > 0, got {s}")));
+            return Err(EstimationError::Invalid(format!(
+                "noise sigma must be finite and > 0, got {s}"
+            )));
         }
         let d = DVector::from_iterator(sigmas.len(), sigmas.iter().map(|s| 1.0 / s));
-        Ok(NoiseModel { sqrt_information: DMatrix::from_diagonal(&d) })
+        Ok(NoiseModel {
+            sqrt_information: DMatrix::from_diagonal(&d),
+        })
     }
 
     /// From a full information matrix `Σ⁻¹` (symmetric positive definite).
     pub fn from_information(information: DMatrix<f64>) -> Result<Self, EstimationError> {
         if !information.is_square() || information.iter().any(|v| !v.is_finite()) {
-            return Err(EstimationError::Invalid("information matrix must be square and finite".into()));
+            return Err(EstimationError::Invalid(
+                "information matrix must be square and finite".into(),
+            ));
         }
-        let chol = information
-            .cholesky()
-            .ok_or_else(|| EstimationError::Invalid("information matrix is not positive definite".into()))?;
+        let chol = information.cholesky().ok_or_else(|| {
+            EstimationError::Invalid("information matrix is not positive definite".into())
+        })?;
         // Σ⁻¹ = L Lᵀ, so R = Lᵀ gives RᵀR = Σ⁻¹.
-        Ok(NoiseModel { sqrt_information: chol.l().transpose() })
+        Ok(NoiseModel {
+            sqrt_information: chol.l().transpose(),
+        })
     }
 
     /// From a full covariance matrix `Σ` (symmetric positive definite).
@@ -87,7 +95,9 @@ impl NoiseModel {
         let inv = covariance
             .clone()
             .cholesky()
-            .ok_or_else(|| EstimationError::Invalid("covariance matrix is not positive definite".into()))?
+            .ok_or_else(|| {
+                EstimationError::Invalid("covariance matrix is not positive definite".into())
+            })?
             .inverse();
         Self::from_information(inv)
     }
@@ -134,7 +144,11 @@ impl RobustKernel {
         match *self {
             RobustKernel::Huber { k } => {
                 let a = x.abs();
-                if a <= k { 0.5 * x * x } else { k * a - 0.5 * k * k }
+                if a <= k {
+                    0.5 * x * x
+                } else {
+                    k * a - 0.5 * k * k
+                }
             }
             RobustKernel::Cauchy { k } => 0.5 * k * k * (1.0 + x * x / (k * k)).ln(),
         }
@@ -174,7 +188,11 @@ impl<R: Residual> NoiseModelFactor<R> {
                 residual.dim()
             )));
         }
-        Ok(NoiseModelFactor { residual, noise, robust: None })
+        Ok(NoiseModelFactor {
+            residual,
+            noise,
+            robust: None,
+        })
     }
 
     /// The same factor under a robust kernel.
@@ -201,7 +219,8 @@ impl<R: Residual> Factor for NoiseModelFactor<R> {
         let mut jac = Vec::with_capacity(self.residual.keys().len());
         let r = self.residual.evaluate(values, Some(&mut jac))?;
         let mut b = self.noise.whiten(&r);
-        let mut jacobians: Vec<DMatrix<f64>> = jac.iter().map(|h| self.noise.whiten_matrix(h)).collect();
+        let mut jacobians: Vec<DMatrix<f64>> =
+            jac.iter().map(|h| self.noise.whiten_matrix(h)).collect();
         if let Some(kernel) = self.robust {
             // GTSAM's Robust::WhitenSystem: scale the whitened system by sqrt(w(‖b‖)).
             let s = kernel.weight(b.norm()).sqrt();
@@ -210,10 +229,20 @@ impl<R: Residual> Factor for NoiseModelFactor<R> {
                 *j *= s;
             }
         }
-        if b.iter().chain(jacobians.iter().flat_map(|j| j.iter())).any(|v| !v.is_finite()) {
-            return Err(EstimationError::NonFinite { what: "factor linearisation", near: self.near() });
+        if b.iter()
+            .chain(jacobians.iter().flat_map(|j| j.iter()))
+            .any(|v| !v.is_finite())
+        {
+            return Err(EstimationError::NonFinite {
+                what: "factor linearisation",
+                near: self.near(),
+            });
         }
-        Ok(LinearFactor { keys: self.residual.keys().to_vec(), b, jacobians })
+        Ok(LinearFactor {
+            keys: self.residual.keys().to_vec(),
+            b,
+            jacobians,
+        })
     }
 
     fn chi2(&self, values: &Values) -> Result<f64, EstimationError> {
@@ -224,7 +253,10 @@ impl<R: Residual> Factor for NoiseModelFactor<R> {
             None => e * e,
         };
         if !chi2.is_finite() {
-            return Err(EstimationError::NonFinite { what: "factor error", near: self.near() });
+            return Err(EstimationError::NonFinite {
+                what: "factor error",
+                near: self.near(),
+            });
         }
         Ok(chi2)
     }

@@ -3,7 +3,9 @@
 use std::fmt;
 
 /// What kind of variable a key names. The order of the variants is part of the key's ordering.
-#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Debug, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Debug, serde::Serialize, serde::Deserialize,
+)]
 pub enum KeyKind {
     /// A pose (Pose2, Pose3 or the UAV keyframe pose).
     Pose,
@@ -15,7 +17,9 @@ pub enum KeyKind {
 ///
 /// Keys order by kind first, then index; `Values` and every map keyed by `Key` iterate in that
 /// order, which makes variable orderings reproducible.
-#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Debug, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Debug, serde::Serialize, serde::Deserialize,
+)]
 pub struct Key {
     /// Kind of variable.
     pub kind: KeyKind,
@@ -26,12 +30,18 @@ pub struct Key {
 impl Key {
     /// The key of pose `index` (`x<index>`).
     pub const fn pose(index: u64) -> Self {
-        Key { kind: KeyKind::Pose, index }
+        Key {
+            kind: KeyKind::Pose,
+            index,
+        }
     }
 
     /// The key of landmark `index` (`l<index>`).
     pub const fn landmark(index: u64) -> Self {
-        Key { kind: KeyKind::Landmark, index }
+        Key {
+            kind: KeyKind::Landmark,
+            index,
+        }
     }
 
     /// Whether this key names a pose.

@@ -10,7 +10,9 @@ pub mod manifold;
 pub mod values;
 
 pub use error::EstimationError;
-pub use factor::{Factor, Graph, LinearFactor, NoiseModel, NoiseModelFactor, Residual, RobustKernel};
+pub use factor::{
+    Factor, Graph, LinearFactor, NoiseModel, NoiseModelFactor, Residual, RobustKernel,
+};
 pub use geometry::{Point2, Point3, Pose2, Pose3, Rot3, UavPose, wrap_angle};
 pub use key::{Key, KeyKind};
 pub use manifold::Manifold;

@@ -22,7 +22,12 @@ pub struct UavPose {
 impl UavPose {
     /// A level pose at `p_world` with heading `yaw_rad`.
     pub fn new(p_world: Vector3<f64>, yaw_rad: f64) -> Self {
-        UavPose { p_world, yaw_rad: wrap_angle(yaw_rad), roll_rad: 0.0, pitch_rad: 0.0 }
+        UavPose {
+            p_world,
+            yaw_rad: wrap_angle(yaw_rad),
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+        }
     }
 
     /// Body-to-world rotation `R_world_body = Rz(ψ)·Ry(θ)·Rx(φ)`.
