@@ -230,7 +230,7 @@ pub fn parse_graph(text: &str, file: &str) -> Result<GraphFile, IoError> {
                 let (i, j) = (ctx.id(&fields, 0)?, ctx.id(&fields, 1)?);
                 for (k, name) in [(4, "sigma_bearing"), (5, "sigma_range")] {
                     if f[k] <= 0.0 {
-                        return Err(ctx.error(&format!("{name} > 0"), &fields[k].to_string()));
+                        return Err(ctx.error(&format!("{name} > 0"), fields[k]));
                     }
                 }
                 raw_edges.push(RawEdge::ready(
@@ -260,9 +260,7 @@ pub fn parse_graph(text: &str, file: &str) -> Result<GraphFile, IoError> {
                     (1.0, 1.0)
                 };
                 if !(sigma_bearing_rad > 0.0 && sigma_range_m > 0.0) {
-                    return Err(
-                        ctx.error("v1 > 0 (the landmark's variance)", &fields[4].to_string())
-                    );
+                    return Err(ctx.error("v1 > 0 (the landmark's variance)", fields[4]));
                 }
                 raw_edges.push(RawEdge::ready(
                     line,
@@ -321,14 +319,14 @@ pub fn parse_graph(text: &str, file: &str) -> Result<GraphFile, IoError> {
         }
         let (from_type, to_type) = measurement.endpoint_types();
         for (key, wanted) in [(raw.from, from_type), (raw.to, to_type)] {
-            if let Some(v) = vertices.get(&key) {
-                if v.value.type_name() != wanted {
-                    return Err(semantic(format!(
-                        "the edge needs {key} to be a {wanted}, but line {} made it a {}",
-                        v.line,
-                        v.value.type_name()
-                    )));
-                }
+            if let Some(v) = vertices.get(&key)
+                && v.value.type_name() != wanted
+            {
+                return Err(semantic(format!(
+                    "the edge needs {key} to be a {wanted}, but line {} made it a {}",
+                    v.line,
+                    v.value.type_name()
+                )));
             }
         }
         derive_initial_values(&mut vertices, raw.from, raw.to, &measurement, raw.line);
@@ -384,7 +382,7 @@ fn derive_initial_values(
         source: VertexSource::Derived,
         line,
     };
-    if !vertices.contains_key(&from) {
+    vertices.entry(from).or_insert_with(|| {
         let identity = match m {
             Measurement::Pose2Between { .. } | Measurement::BearingRange2 { .. } => {
                 VertexValue::Pose2(Se2 {
@@ -397,8 +395,8 @@ fn derive_initial_values(
                 VertexValue::Pose3(Se3::identity())
             }
         };
-        vertices.insert(from, derived(from, identity));
-    }
+        derived(from, identity)
+    });
     if vertices.contains_key(&to) {
         return;
     }
@@ -480,7 +478,7 @@ impl LineCtx<'_> {
     fn se3(&self, f: &[f64]) -> Result<Se3, IoError> {
         let q = Quaternion::new(f[6], f[3], f[4], f[5]);
         let norm = q.norm();
-        if !(norm > 1e-12) {
+        if norm <= 1e-12 {
             return Err(self.error("a non-zero quaternion (qx qy qz qw)", "all zeros"));
         }
         Ok(Se3::from_parts(

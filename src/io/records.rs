@@ -111,6 +111,10 @@ pub struct Vertex {
 }
 
 /// A measurement, with its noise in the form GTSAM builds.
+#[allow(
+    clippy::large_enum_variant,
+    reason = "records are stored once per line; boxing buys nothing"
+)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Measurement {
     /// `BetweenFactor<Pose2>`: the pose of `to` in the frame of `from`; information in `[x, y, θ]`.
