@@ -24,4 +24,5 @@
 //! Measured figures are in the report of the `mav` helper and repeated in [`dialect`].
 pub mod dialect;
 pub mod frame;
+pub mod mission;
 pub mod transport;
