@@ -22,6 +22,7 @@
 //! sightline itself compiles ~10 kB of generated code. [`dialect::DialectMessage`] joins the two
 //! generated enums and dispatches on the message id, so framing and transports see one dialect.
 //! Measured figures are in the report of the `mav` helper and repeated in [`dialect`].
+pub mod adapter;
 pub mod dialect;
 pub mod frame;
 pub mod mission;
