@@ -1,12 +1,270 @@
-//! `sightline bench smoother`: arguments and wiring. (Being built; see the issue tracker.)
+//! `sightline bench smoother`: batch solves on the standard datasets and the 5,000-keyframe
+//! online landmark sequence.
 
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Instant;
 
-/// Arguments.
+use anyhow::Context;
+
+use sightline::estimation::smoother::SmootherParams;
+use sightline::estimation::smoother::bench::run_online;
+use sightline::estimation::synthetic::SyntheticParams;
+use sightline::io::Dataset;
+use sightline::io::pipeline::{InitMode, SolveOptions, percentile, solve_dataset};
+
+use super::solve::WallClock;
+
+/// Datasets shipped in `tests/data`, smallest first.
+const SHIPPED: &[&str] = &[
+    "w100.graph",
+    "example.graph",
+    "known_landmark_localization_20.g2o",
+    "M3500.g2o",
+    "sphere2500.g2o",
+    "victoria_park.txt",
+];
+
+/// Large datasets looked up outside the repository.
+const LARGE: &[&str] = &["w10000.graph", "parking-garage.g2o"];
+
+/// Arguments of `sightline bench smoother`.
 #[derive(clap::Args, Debug)]
-pub struct BenchSmootherArgs {}
+#[command(after_long_help = "\
+For each dataset: LM from the file's initial values (staged for dead-reckoned files such as \
+victoria_park.txt) with the gauge prior sigma 0.01 on the first pose, the median over --repeats \
+runs of the solve time, the time per iteration and the final-pose marginal time, and chi2_final. \
+Datasets come from tests/data; the large ones (w10000.graph, parking-garage.g2o) from \
+$SIGHTLINE_DATA, ../shared/data next to the repository, or /work/shared/data, and are reported \
+as skipped when absent. Then the seeded synthetic online sequence (5,000 UAV keyframes, ~10 \
+range-azimuth-elevation observations each, a lap every 1,000 keyframes) fed through \
+Smoother::update: median and p99 update time over the 200 updates ending at keyframe 1,000 and \
+5,000. Peak memory is the process's VmHWM. Build with --release for meaningful figures.")]
+pub struct BenchSmootherArgs {
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Runs per dataset (the median is reported).
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub repeats: usize,
+    /// Skip the online sequence.
+    #[arg(long)]
+    pub skip_online: bool,
+    /// Only the datasets whose file name contains this.
+    #[arg(long, value_name = "TEXT")]
+    pub only: Option<String>,
+}
 
-/// Runs the subcommand.
-pub fn run(_args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("this subcommand is not built yet")
+#[derive(serde::Serialize)]
+struct DatasetRow {
+    solve_s: f64,
+    per_iteration_s: f64,
+    marginal_s: f64,
+    chi2_final: f64,
+    iterations: usize,
+    init: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gtsam_lm_time_s: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gtsam_chi2_final: Option<f64>,
+}
+
+#[derive(serde::Serialize)]
+struct OnlineRow {
+    median_ms_1000: f64,
+    p99_ms_1000: f64,
+    median_ms_5000: f64,
+    p99_ms_5000: f64,
+    max_ms_5000: f64,
+    total_s: f64,
+    keyframes: usize,
+    factors: usize,
+    /// VmHWM right after the online run (it runs first, so this is its own peak).
+    peak_rss_mb: Option<f64>,
+}
+
+#[derive(serde::Serialize)]
+struct Report {
+    datasets: BTreeMap<String, DatasetRow>,
+    skipped: Vec<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    online: Option<OnlineRow>,
+    peak_rss_mb: Option<f64>,
+}
+
+/// Where the shipped datasets are: `tests/data` under the working directory, else under the
+/// source tree the binary was built from.
+fn shipped_dir() -> PathBuf {
+    let local = PathBuf::from("tests/data");
+    if local.is_dir() { local } else { Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data") }
+}
+
+/// Candidate directories for the large datasets, in search order.
+fn large_dirs() -> Vec<PathBuf> {
+    let mut dirs = Vec::new();
+    if let Some(d) = std::env::var_os("SIGHTLINE_DATA") {
+        dirs.push(PathBuf::from(d));
+    }
+    dirs.push(PathBuf::from("../shared/data"));
+    dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+    dirs.push(PathBuf::from("/work/shared/data"));
+    dirs
+}
+
+/// Peak resident set size of this process (VmHWM), MB.
+fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// GTSAM's reference LM time and chi2 for a dataset, when `reference/<stem>.json` exists.
+fn gtsam_reference(dir: &Path, file: &str) -> (Option<f64>, Option<f64>) {
+    let stem = file.rsplit_once('.').map_or(file, |(s, _)| s);
+    let path = dir.join("reference").join(format!("{stem}.json"));
+    let Ok(text) = std::fs::read_to_string(path) else { return (None, None) };
+    let Ok(json) = serde_json::from_str::<serde_json::Value>(&text) else { return (None, None) };
+    (json["lm"]["time_s"].as_f64(), json["lm"]["chi2_final"].as_f64())
+}
+
+fn bench_dataset(path: &Path, repeats: usize, reference_dir: &Path) -> anyhow::Result<DatasetRow> {
+    let ds = Dataset::load(path)?;
+    let last = ds.last_pose().context("the file has no pose")?;
+    let options = SolveOptions {
+        prior_sigma: Some(0.01),
+        marginal: Some(last),
+        init: InitMode::Auto,
+        ..SolveOptions::default()
+    };
+    let mut solve_s = Vec::new();
+    let mut marginal_s = Vec::new();
+    let mut last_outcome = None;
+    for _ in 0..repeats.max(1) {
+        let clock = WallClock::new();
+        let outcome = solve_dataset(&ds, &options, &clock)?;
+        solve_s.push(outcome.time_s);
+        marginal_s.push(outcome.marginal_time_s);
+        last_outcome = Some(outcome);
+    }
+    let outcome = last_outcome.context("no run")?;
+    let solve = percentile(&solve_s, 0.5);
+    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let (gtsam_time, gtsam_chi2) = gtsam_reference(reference_dir, &name);
+    Ok(DatasetRow {
+        solve_s: solve,
+        per_iteration_s: solve / outcome.iterations.max(1) as f64,
+        marginal_s: percentile(&marginal_s, 0.5),
+        chi2_final: outcome.chi2_final,
+        iterations: outcome.iterations,
+        init: if outcome.init == InitMode::Staged { "staged" } else { "file" },
+        gtsam_lm_time_s: gtsam_time,
+        gtsam_chi2_final: gtsam_chi2,
+    })
+}
+
+/// Runs `sightline bench smoother`.
+pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
+    let shipped = shipped_dir();
+    let mut files: Vec<PathBuf> = SHIPPED.iter().map(|f| shipped.join(f)).collect();
+    let mut skipped = Vec::new();
+    for name in LARGE {
+        match large_dirs().into_iter().map(|d| d.join(name)).find(|p| p.is_file()) {
+            Some(p) => files.push(p),
+            None => skipped.push(format!(
+                "{name} (not found in $SIGHTLINE_DATA, ../shared/data or /work/shared/data)"
+            )),
+        }
+    }
+    let online = if args.skip_online {
+        None
+    } else {
+        if !args.json {
+            eprintln!("bench smoother: online sequence (5,000 keyframes) ...");
+        }
+        let params = SyntheticParams::default();
+        let start = Instant::now();
+        let mut clock = || start.elapsed().as_secs_f64();
+        let run = run_online(&params, SmootherParams::default(), &mut clock).context("online sequence")?;
+        let total_s = start.elapsed().as_secs_f64();
+        let w1000 = run.window(1000).context("the online run is shorter than 1,000 keyframes")?;
+        let w5000 = run.window(5000).context("the online run is shorter than 5,000 keyframes")?;
+        Some(OnlineRow {
+            median_ms_1000: w1000.median_ms,
+            p99_ms_1000: w1000.p99_ms,
+            median_ms_5000: w5000.median_ms,
+            p99_ms_5000: w5000.p99_ms,
+            max_ms_5000: w5000.max_ms,
+            total_s,
+            keyframes: run.step_s.len(),
+            factors: run.factors,
+            peak_rss_mb: peak_rss_mb(),
+        })
+    };
+    let mut datasets = BTreeMap::new();
+    for path in files {
+        let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        if args.only.as_deref().is_some_and(|o| !name.contains(o)) {
+            continue;
+        }
+        if !path.is_file() {
+            skipped.push(format!("{name} (not found at {})", path.display()));
+            continue;
+        }
+        if !args.json {
+            eprintln!("bench smoother: {name} ...");
+        }
+        let row = bench_dataset(&path, args.repeats, &shipped).with_context(|| format!("{}", path.display()))?;
+        datasets.insert(name, row);
+    }
+    let report = Report { datasets, skipped, online, peak_rss_mb: peak_rss_mb() };
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    if args.json {
+        serde_json::to_writer_pretty(&mut out, &report)?;
+        writeln!(out)?;
+    } else {
+        print_table(&mut out, &report)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "{:<36} {:>6} {:>5} {:>10} {:>12} {:>11} {:>16} {:>12} {:>8}",
+        "dataset", "init", "iters", "solve (s)", "per iter (s)", "marg. (s)", "chi2_final", "GTSAM LM (s)", "ratio"
+    )?;
+    for (name, d) in &r.datasets {
+        let (gtsam, ratio) = match d.gtsam_lm_time_s {
+            Some(t) => (format!("{t:.4}"), format!("{:.2}", d.solve_s / t)),
+            None => ("-".to_string(), "-".to_string()),
+        };
+        writeln!(
+            out,
+            "{:<36} {:>6} {:>5} {:>10.4} {:>12.5} {:>11.5} {:>16.9e} {:>12} {:>8}",
+            name, d.init, d.iterations, d.solve_s, d.per_iteration_s, d.marginal_s, d.chi2_final, gtsam, ratio
+        )?;
+    }
+    for s in &r.skipped {
+        writeln!(out, "skipped: {s}")?;
+    }
+    if let Some(o) = &r.online {
+        writeln!(out, "online sequence ({} keyframes, {} factors, {:.1} s total):", o.keyframes, o.factors, o.total_s)?;
+        writeln!(out, "  at 1,000 keyframes: median {:.3} ms, p99 {:.3} ms", o.median_ms_1000, o.p99_ms_1000)?;
+        writeln!(
+            out,
+            "  at 5,000 keyframes: median {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+            o.median_ms_5000, o.p99_ms_5000, o.max_ms_5000
+        )?;
+    }
+    if let Some(m) = r.online.as_ref().and_then(|o| o.peak_rss_mb) {
+        writeln!(out, "peak RSS after the online sequence (VmHWM): {m:.1} MB")?;
+    }
+    if let Some(m) = r.peak_rss_mb {
+        writeln!(out, "peak RSS of the whole benchmark (VmHWM): {m:.1} MB")?;
+    }
+    Ok(())
 }

@@ -1,0 +1,309 @@
+//! Solving a dataset end to end, as `sightline solve` and `sightline bench smoother` do: the
+//! gauge prior, batch or incremental smoothing, staged initialisation, the final-pose marginal.
+//!
+//! Pure: time comes from an injected [`Clock`], nothing is printed.
+//!
+//! **Incremental grouping** (as GTSAM's iSAM2 reference runs): step `i` adds pose `i` with every
+//! factor whose largest pose index is `i` (its odometry, its landmark sightings, its loop
+//! closures), the gauge prior with the first pose. Variables new in a step are initialised from
+//! the current estimate through the step's measurements (odometry composed onto the estimated
+//! neighbour, a landmark placed at its first sighting), falling back on the file's value.
+//!
+//! **Staged initialisation** (for dead-reckoned initial values, e.g. `victoria_park.txt`, where
+//! GTSAM's batch LM stalls at chi2 ≈ 2.1e5): the same steps are grouped into stages of
+//! `stage_poses` poses; after each stage the graph so far is solved by batch LM from the
+//! previous stage's optimum, new variables predicted as above; then the full graph gets a final
+//! batch solve. Each stage starts near its optimum, so LM never sees the accumulated drift.
+
+use nalgebra::DMatrix;
+
+use super::dataset::{Dataset, predict_from, predict_to};
+use super::error::IoError;
+use crate::estimation::marginals::Marginals;
+use crate::estimation::smoother::{Smoother, SmootherParams};
+use crate::estimation::solver::{Clock, Method, SolveReport, SolverParams, solve_with_clock};
+use crate::estimation::{EstimationError, Factor, Graph, Key, Values};
+
+/// How the solve is initialised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InitMode {
+    /// `Staged` when the file gives no initial value for some pose (dead reckoning), else `File`.
+    Auto,
+    /// The file's initial values (GTSAM's reference runs).
+    File,
+    /// Growing prefixes of the trajectory solved with warm starts, then a final batch solve.
+    Staged,
+}
+
+/// What to do with a dataset.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SolveOptions {
+    /// Gauss-Newton or Levenberg-Marquardt (batch solves, including the stages).
+    pub method: Method,
+    /// Sigma of the gauge prior on the first pose (every tangent component), if any.
+    pub prior_sigma: Option<f64>,
+    /// Feed the graph pose by pose through `Smoother::update` instead of a batch solve.
+    pub incremental: bool,
+    /// Initialisation of a batch solve.
+    pub init: InitMode,
+    /// Poses per stage of the staged initialisation.
+    pub stage_poses: usize,
+    /// The variable whose marginal covariance to compute, if any.
+    pub marginal: Option<Key>,
+    /// Batch solver iteration limit.
+    pub max_iterations: usize,
+}
+
+impl Default for SolveOptions {
+    fn default() -> Self {
+        SolveOptions {
+            method: Method::LevenbergMarquardt,
+            prior_sigma: None,
+            incremental: false,
+            init: InitMode::Auto,
+            stage_poses: 250,
+            marginal: None,
+            max_iterations: 100,
+        }
+    }
+}
+
+/// What a solve did.
+#[derive(Clone, Debug)]
+pub struct SolveOutcome {
+    /// The estimate.
+    pub values: Values,
+    /// Factors solved, the gauge prior included.
+    pub factors: usize,
+    /// Iterations of the final batch solve (incremental: Gauss-Newton iterations summed over steps).
+    pub iterations: usize,
+    /// chi2 at the file's initial values, prior included.
+    pub chi2_initial: f64,
+    /// chi2 at the estimate, prior included.
+    pub chi2_final: f64,
+    /// Wall time of the whole solve (stages, or every update, included), seconds.
+    pub time_s: f64,
+    /// The initialisation actually used (`Auto` resolved; `File` for incremental runs).
+    pub init: InitMode,
+    /// Number of stages of a staged initialisation (0 otherwise).
+    pub stages: usize,
+    /// The final batch solve's report (`None` for incremental runs).
+    pub report: Option<SolveReport>,
+    /// Time of each `Smoother::update`, seconds (incremental runs only).
+    pub step_s: Vec<f64>,
+    /// The requested marginal covariance, in the variable's tangent order.
+    pub marginal: Option<(Key, DMatrix<f64>)>,
+    /// Time to compute the marginal, seconds.
+    pub marginal_time_s: f64,
+}
+
+/// One incremental step: a pose and the edges whose largest pose index it is.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    /// The step's pose.
+    pub pose: Key,
+    /// Indices into the dataset's edges, in file order.
+    pub edges: Vec<usize>,
+}
+
+/// Groups the dataset's edges pose by pose (see the module docs).
+pub fn incremental_steps(ds: &Dataset) -> Vec<Step> {
+    let mut steps: Vec<Step> = ds.poses.iter().map(|&pose| Step { pose, edges: Vec::new() }).collect();
+    let position: std::collections::BTreeMap<Key, usize> =
+        ds.poses.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+    for (e, edge) in ds.file.edges.iter().enumerate() {
+        let newest = [edge.from, edge.to].into_iter().filter_map(|k| position.get(&k).copied()).max();
+        if let Some(i) = newest {
+            steps[i].edges.push(e);
+        }
+    }
+    steps
+}
+
+/// Initial values for the variables a step introduces: predicted through the step's edges from
+/// the variables already estimated (in `known`, or predicted earlier in this step), else the
+/// file's values.
+fn step_values(ds: &Dataset, step: &Step, known: &Values) -> Values {
+    let mut new = Values::new();
+    let has = |k: Key, new: &Values| known.contains(k) || new.contains(k);
+    let get = |k: Key, new: &Values| known.variable(k).or_else(|| new.variable(k)).cloned();
+    // Two sweeps: the first can predict the pose from older poses, the second then places the
+    // landmarks first seen from it.
+    for _ in 0..2 {
+        for &e in &step.edges {
+            let edge = &ds.file.edges[e];
+            if has(edge.from, &new) && !has(edge.to, &new) {
+                if let Some(v) = get(edge.from, &new).and_then(|from| predict_to(edge, &from)) {
+                    new.insert_variable(edge.to, v);
+                }
+            } else if has(edge.to, &new) && !has(edge.from, &new) {
+                if let Some(v) = get(edge.to, &new).and_then(|to| predict_from(edge, &to)) {
+                    new.insert_variable(edge.from, v);
+                }
+            }
+        }
+    }
+    let mut wanted = vec![step.pose];
+    for &e in &step.edges {
+        wanted.push(ds.file.edges[e].from);
+        wanted.push(ds.file.edges[e].to);
+    }
+    for k in wanted {
+        if !has(k, &new)
+            && let Some(v) = ds.values.variable(k)
+        {
+            new.insert_variable(k, v.clone());
+        }
+    }
+    new
+}
+
+fn estimation(context: &str) -> impl Fn(EstimationError) -> IoError + '_ {
+    move |source| IoError::Estimation { context: context.to_string(), source }
+}
+
+/// Solves `ds` as `options` say.
+pub fn solve_dataset(ds: &Dataset, options: &SolveOptions, clock: &dyn Clock) -> Result<SolveOutcome, IoError> {
+    let graph = ds.graph_with_prior(options.prior_sigma)?;
+    let chi2_initial = graph.chi2(&ds.values).map_err(estimation("chi2 at the initial values"))?;
+    let params = SolverParams { method: options.method, max_iterations: options.max_iterations, ..SolverParams::default() };
+    let t0 = clock.now_s();
+    let mut outcome = SolveOutcome {
+        values: Values::new(),
+        factors: graph.len(),
+        iterations: 0,
+        chi2_initial,
+        chi2_final: chi2_initial,
+        time_s: 0.0,
+        init: InitMode::File,
+        stages: 0,
+        report: None,
+        step_s: Vec::new(),
+        marginal: None,
+        marginal_time_s: 0.0,
+    };
+    if options.incremental {
+        let (values, step_s, iterations) = run_incremental(ds, options.prior_sigma, clock)?;
+        outcome.values = values;
+        outcome.step_s = step_s;
+        outcome.iterations = iterations;
+    } else {
+        let init = match options.init {
+            InitMode::Auto if ds.file.derived_pose_count() > 0 => InitMode::Staged,
+            InitMode::Auto => InitMode::File,
+            other => other,
+        };
+        outcome.init = init;
+        let start = if init == InitMode::Staged {
+            let (values, stages) = staged_initial_values(ds, options, &params, clock)?;
+            outcome.stages = stages;
+            values
+        } else {
+            ds.values.clone()
+        };
+        let (values, report) =
+            solve_with_clock(&graph, &start, &params, clock).map_err(estimation("batch solve"))?;
+        outcome.iterations = report.iterations;
+        outcome.report = Some(report);
+        outcome.values = values;
+    }
+    outcome.time_s = clock.now_s() - t0;
+    outcome.chi2_final = graph.chi2(&outcome.values).map_err(estimation("chi2 at the estimate"))?;
+    if let Some(key) = options.marginal {
+        let t = clock.now_s();
+        let cov = Marginals::new(&graph, &outcome.values)
+            .and_then(|m| m.covariance(key))
+            .map_err(estimation(&format!("marginal covariance of {key}")))?;
+        outcome.marginal_time_s = clock.now_s() - t;
+        outcome.marginal = Some((key, cov));
+    }
+    Ok(outcome)
+}
+
+/// Feeds the dataset pose by pose through a [`Smoother`]; returns the estimate, the time of each
+/// update and the iterations summed over updates.
+pub fn run_incremental(
+    ds: &Dataset,
+    prior_sigma: Option<f64>,
+    clock: &dyn Clock,
+) -> Result<(Values, Vec<f64>, usize), IoError> {
+    let mut smoother = Smoother::new(SmootherParams::default());
+    let mut step_s = Vec::with_capacity(ds.poses.len());
+    let mut iterations = 0;
+    for (i, step) in incremental_steps(ds).iter().enumerate() {
+        let new_values = step_values(ds, step, smoother.estimate());
+        let mut factors: Vec<Box<dyn Factor>> = Vec::with_capacity(step.edges.len() + 1);
+        if i == 0
+            && let Some(sigma) = prior_sigma
+        {
+            factors.push(ds.gauge_prior(sigma, &ds.values)?);
+        }
+        for &e in &step.edges {
+            factors.push(super::dataset::edge_factor(&ds.file.name, &ds.file.edges[e])?);
+        }
+        let t = clock.now_s();
+        let report = smoother
+            .update(factors, new_values)
+            .map_err(estimation(&format!("incremental update at {}", step.pose)))?;
+        step_s.push(clock.now_s() - t);
+        iterations += report.iterations;
+    }
+    Ok((smoother.estimate().clone(), step_s, iterations))
+}
+
+/// The staged initialisation of the module docs; returns the values to start the final batch
+/// solve from and the number of stages solved.
+pub fn staged_initial_values(
+    ds: &Dataset,
+    options: &SolveOptions,
+    params: &SolverParams,
+    clock: &dyn Clock,
+) -> Result<(Values, usize), IoError> {
+    let steps = incremental_steps(ds);
+    let stage_poses = options.stage_poses.max(1);
+    let mut graph = Graph::new();
+    if let Some(sigma) = options.prior_sigma {
+        graph.add_boxed(ds.gauge_prior(sigma, &ds.values)?);
+    }
+    let mut estimate = Values::new();
+    let mut stages = 0;
+    for (s, chunk) in steps.chunks(stage_poses).enumerate() {
+        for step in chunk {
+            let new_values = step_values(ds, step, &estimate);
+            for (k, v) in new_values.iter() {
+                estimate.insert_variable(k, v.clone());
+            }
+            for &e in &step.edges {
+                graph.add_boxed(super::dataset::edge_factor(&ds.file.name, &ds.file.edges[e])?);
+            }
+        }
+        // The last stage's solve is the caller's final batch solve.
+        if (s + 1) * stage_poses >= steps.len() {
+            break;
+        }
+        let (solved, _) = solve_with_clock(&graph, &estimate, params, clock)
+            .map_err(estimation(&format!("staged initialisation, stage {}", s + 1)))?;
+        estimate = solved;
+        stages += 1;
+    }
+    // Variables no step reached keep the file's values.
+    for (k, v) in ds.values.iter() {
+        if !estimate.contains(k) {
+            estimate.insert_variable(k, v.clone());
+        }
+    }
+    Ok((estimate, stages))
+}
+
+/// Percentile `q ∈ [0, 1]` of `v` by linear interpolation between order statistics (numpy's
+/// default), `NaN` for an empty slice.
+pub fn percentile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let pos = q.clamp(0.0, 1.0) * (s.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    s[lo] + (s[hi] - s[lo]) * (pos - lo as f64)
+}
