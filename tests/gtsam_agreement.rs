@@ -12,10 +12,14 @@ use nalgebra::DMatrix;
 use sightline::estimation::solver::{Method, NoClock};
 use sightline::estimation::{Key, Variable};
 use sightline::io::pipeline::{InitMode, SolveOptions, SolveOutcome, solve_dataset};
-use sightline::io::{Dataset, IoError, Measurement, parse_graph, read_graph_file, with_values, write_g2o};
+use sightline::io::{
+    Dataset, IoError, Measurement, parse_graph, read_graph_file, with_values, write_g2o,
+};
 
 fn data(file: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(file)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(file)
 }
 
 fn reference(stem: &str) -> serde_json::Value {
@@ -32,7 +36,13 @@ fn matrix(json: &serde_json::Value) -> DMatrix<f64> {
         .as_array()
         .unwrap()
         .iter()
-        .map(|r| r.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect())
+        .map(|r| {
+            r.as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect()
+        })
         .collect();
     DMatrix::from_fn(rows.len(), rows[0].len(), |r, c| rows[r][c])
 }
@@ -54,13 +64,28 @@ fn solve(ds: &Dataset, method: Method, incremental: bool, marginal: Option<Key>)
 fn check_against_reference(file: &str, stem: &str) {
     let r = reference(stem);
     let ds = Dataset::load(&data(file)).unwrap();
-    assert_eq!(ds.poses.len() as u64, r["counts"]["poses"].as_u64().unwrap(), "{file}: poses");
-    assert_eq!(ds.landmarks.len() as u64, r["counts"]["landmarks"].as_u64().unwrap(), "{file}: landmarks");
+    assert_eq!(
+        ds.poses.len() as u64,
+        r["counts"]["poses"].as_u64().unwrap(),
+        "{file}: poses"
+    );
+    assert_eq!(
+        ds.landmarks.len() as u64,
+        r["counts"]["landmarks"].as_u64().unwrap(),
+        "{file}: landmarks"
+    );
     let last = ds.last_pose().unwrap();
-    assert_eq!(last.index.to_string(), r["lm"]["final_pose_key"].as_str().unwrap());
+    assert_eq!(
+        last.index.to_string(),
+        r["lm"]["final_pose_key"].as_str().unwrap()
+    );
 
     let lm = solve(&ds, Method::LevenbergMarquardt, false, Some(last));
-    assert_eq!(lm.factors as u64, r["counts"]["factors"].as_u64().unwrap(), "{file}: factors");
+    assert_eq!(
+        lm.factors as u64,
+        r["counts"]["factors"].as_u64().unwrap(),
+        "{file}: factors"
+    );
     let chi2_initial = r["lm"]["chi2_initial"].as_f64().unwrap();
     let chi2_final = r["lm"]["chi2_final"].as_f64().unwrap();
     assert!(
@@ -77,11 +102,18 @@ fn check_against_reference(file: &str, stem: &str) {
     assert_eq!(*key, last);
     let expected = matrix(&r["lm"]["final_pose_cov"]);
     let err = (cov - &expected).norm() / expected.norm();
-    assert!(err < 1e-4, "{file}: final-pose marginal differs by {err:.3e} (Frobenius, relative)\n{cov}\nvs\n{expected}");
+    assert!(
+        err < 1e-4,
+        "{file}: final-pose marginal differs by {err:.3e} (Frobenius, relative)\n{cov}\nvs\n{expected}"
+    );
 
     let gn = solve(&ds, Method::GaussNewton, false, None);
     let gn_final = r["gn"]["chi2_final"].as_f64().unwrap();
-    assert!(relative(gn.chi2_final, gn_final) < 1e-6, "{file}: GN chi2_final {} vs GTSAM {gn_final}", gn.chi2_final);
+    assert!(
+        relative(gn.chi2_final, gn_final) < 1e-6,
+        "{file}: GN chi2_final {} vs GTSAM {gn_final}",
+        gn.chi2_final
+    );
 }
 
 #[test]
@@ -96,7 +128,10 @@ fn example_graph_matches_gtsam() {
 
 #[test]
 fn known_landmark_localization_20_matches_gtsam() {
-    check_against_reference("known_landmark_localization_20.g2o", "known_landmark_localization_20");
+    check_against_reference(
+        "known_landmark_localization_20.g2o",
+        "known_landmark_localization_20",
+    );
 }
 
 #[test]
@@ -114,7 +149,11 @@ fn incremental_reaches_batch_optimum(file: &str) {
     let ds = Dataset::load(&data(file)).unwrap();
     let batch = solve(&ds, Method::LevenbergMarquardt, false, None);
     let inc = solve(&ds, Method::LevenbergMarquardt, true, None);
-    assert_eq!(inc.step_s.len(), ds.poses.len(), "{file}: one update per pose");
+    assert_eq!(
+        inc.step_s.len(),
+        ds.poses.len(),
+        "{file}: one update per pose"
+    );
     assert!(
         relative(inc.chi2_final, batch.chi2_final) < 1e-6,
         "{file}: incremental chi2 {} vs batch {}",
@@ -140,17 +179,47 @@ fn incremental_example_ends_at_batch_optimum() {
 fn small_3d_files_parse_and_solve_as_gtsam_does() {
     for (file, poses, landmarks, factors, chi2_initial, chi2_final) in [
         ("toyExample.g2o", 5, 0, 7, 4180.649295507, None),
-        ("known_landmark_localization_3.g2o", 3, 4, 15, 37.34888292157, Some(25.29062118871)),
-        ("pose3example.txt", 5, 0, 7, 129882.6457760, Some(37706.04146571)),
+        (
+            "known_landmark_localization_3.g2o",
+            3,
+            4,
+            15,
+            37.34888292157,
+            Some(25.29062118871),
+        ),
+        (
+            "pose3example.txt",
+            5,
+            0,
+            7,
+            129882.6457760,
+            Some(37706.04146571),
+        ),
     ] {
         let ds = Dataset::load(&data(file)).unwrap();
-        assert_eq!((ds.poses.len(), ds.landmarks.len()), (poses, landmarks), "{file}");
+        assert_eq!(
+            (ds.poses.len(), ds.landmarks.len()),
+            (poses, landmarks),
+            "{file}"
+        );
         let out = solve(&ds, Method::LevenbergMarquardt, false, None);
         assert_eq!(out.factors, factors, "{file}");
-        assert!(relative(out.chi2_initial, chi2_initial) < 1e-9, "{file}: chi2_initial {}", out.chi2_initial);
+        assert!(
+            relative(out.chi2_initial, chi2_initial) < 1e-9,
+            "{file}: chi2_initial {}",
+            out.chi2_initial
+        );
         match chi2_final {
-            Some(c) => assert!(relative(out.chi2_final, c) < 1e-6, "{file}: chi2_final {} vs {c}", out.chi2_final),
-            None => assert!(out.chi2_final < 1e-8, "{file}: chi2_final {}", out.chi2_final),
+            Some(c) => assert!(
+                relative(out.chi2_final, c) < 1e-6,
+                "{file}: chi2_final {} vs {c}",
+                out.chi2_final
+            ),
+            None => assert!(
+                out.chi2_final < 1e-8,
+                "{file}: chi2_final {}",
+                out.chi2_final
+            ),
         }
     }
 }
@@ -164,14 +233,26 @@ fn edge_se3_trackxyz_example_becomes_gtsams_bearing_range_factor() {
     assert_eq!(file.edges.len(), 1);
     let edge = &file.edges[0];
     assert_eq!((edge.from, edge.to), (Key::pose(7), Key::landmark(9)));
-    let Measurement::PointInBody3 { p_body, information } = edge.measurement else {
+    let Measurement::PointInBody3 {
+        p_body,
+        information,
+    } = edge.measurement
+    else {
         panic!("expected a point measurement, got {:?}", edge.measurement)
     };
     let bearing = p_body / p_body.norm();
-    assert!((bearing - nalgebra::Vector3::new(0.534522484, 0.267261242, 0.801783726)).norm() < 1e-8);
+    assert!(
+        (bearing - nalgebra::Vector3::new(0.534522484, 0.267261242, 0.801783726)).norm() < 1e-8
+    );
     assert!((p_body.norm() - 3.74165739).abs() < 1e-8);
-    let noise = sightline::estimation::factors::bearing_range_noise_from_point_information(&p_body, &information).unwrap();
-    let sigmas: Vec<f64> = (0..3).map(|i| 1.0 / noise.sqrt_information()[(i, i)]).collect();
+    let noise = sightline::estimation::factors::bearing_range_noise_from_point_information(
+        &p_body,
+        &information,
+    )
+    .unwrap();
+    let sigmas: Vec<f64> = (0..3)
+        .map(|i| 1.0 / noise.sqrt_information()[(i, i)])
+        .collect();
     for (s, g) in sigmas.iter().zip([0.0267261242, 0.0267261242, 0.5]) {
         assert!((s - g).abs() < 1e-8, "sigmas {sigmas:?}");
     }
@@ -185,15 +266,27 @@ fn malformed_files_are_errors_naming_file_line_and_expectation() {
     let dir = std::env::temp_dir().join(format!("sightline-io-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("bad.g2o");
-    std::fs::write(&path, "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0\n").unwrap();
+    std::fs::write(
+        &path,
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0\n",
+    )
+    .unwrap();
     let err = Dataset::load(&path).unwrap_err();
     assert!(matches!(err, IoError::Parse { line: 3, .. }), "{err:?}");
     let text = err.to_string();
-    assert!(text.starts_with(&format!("{}:3: EDGE_SE2: expected 11 fields", path.display())), "{text}");
+    assert!(
+        text.starts_with(&format!(
+            "{}:3: EDGE_SE2: expected 11 fields",
+            path.display()
+        )),
+        "{text}"
+    );
     let missing = Dataset::load(&dir.join("absent.g2o")).unwrap_err();
     assert!(matches!(missing, IoError::Read { .. }) && missing.to_string().contains("absent.g2o"));
     assert_eq!(
-        parse_graph("ODOMETRY 0 1 1 0 0 0.1 0 0 x 0 0.1\n", "v.txt").unwrap_err().to_string(),
+        parse_graph("ODOMETRY 0 1 1 0 0 0.1 0 0 x 0 0.1\n", "v.txt")
+            .unwrap_err()
+            .to_string(),
         "v.txt:1: ODOMETRY: expected a finite number for v4, found \"x\""
     );
     std::fs::remove_dir_all(&dir).unwrap();
@@ -207,7 +300,10 @@ fn g2o_write_read_round_trip_keeps_values_and_chi2() {
         let solved = solve(&ds, Method::LevenbergMarquardt, false, None);
         let mut buf = Vec::new();
         write_g2o(&mut buf, &with_values(&ds.file, &solved.values).unwrap()).unwrap();
-        let back = Dataset::from_graph_file(parse_graph(std::str::from_utf8(&buf).unwrap(), "back.g2o").unwrap()).unwrap();
+        let back = Dataset::from_graph_file(
+            parse_graph(std::str::from_utf8(&buf).unwrap(), "back.g2o").unwrap(),
+        )
+        .unwrap();
         assert_eq!(back.poses, ds.poses, "{file}");
         assert_eq!(back.landmarks, ds.landmarks, "{file}");
         assert_eq!(back.graph.len(), ds.graph.len(), "{file}");
@@ -218,7 +314,10 @@ fn g2o_write_read_round_trip_keeps_values_and_chi2() {
         }
         let chi2_back = back.graph.chi2(&back.values).unwrap();
         let chi2_orig = ds.graph.chi2(&solved.values).unwrap();
-        assert!(relative(chi2_back, chi2_orig) < 1e-10, "{file}: {chi2_back} vs {chi2_orig}");
+        assert!(
+            relative(chi2_back, chi2_orig) < 1e-10,
+            "{file}: {chi2_back} vs {chi2_orig}"
+        );
     }
 }
 
@@ -232,14 +331,25 @@ fn cli_solve_prints_the_documented_json_keys() {
     let output = std::process::Command::new(env!("CARGO_BIN_EXE_sightline"))
         .arg("solve")
         .arg(data("w100.graph"))
-        .args(["--prior-sigma", "0.01", "--marginal", "99", "--json", "--incremental"])
+        .args([
+            "--prior-sigma",
+            "0.01",
+            "--marginal",
+            "99",
+            "--json",
+            "--incremental",
+        ])
         .arg("--out")
         .arg(&out_g2o)
         .arg("--tum")
         .arg(&out_tum)
         .output()
         .unwrap();
-    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
     for key in [
         "poses",
@@ -260,7 +370,10 @@ fn cli_solve_prints_the_documented_json_keys() {
     assert_eq!(json["factors"], 301);
     let reference = reference("w100");
     let chi2 = json["chi2_final"].as_f64().unwrap();
-    assert!(relative(chi2, reference["lm"]["chi2_final"].as_f64().unwrap()) < 1e-6, "{chi2}");
+    assert!(
+        relative(chi2, reference["lm"]["chi2_final"].as_f64().unwrap()) < 1e-6,
+        "{chi2}"
+    );
     assert_eq!(json["marginal"].as_array().unwrap().len(), 3);
     let tum = std::fs::read_to_string(&out_tum).unwrap();
     assert_eq!(tum.lines().count(), 100);
@@ -282,10 +395,22 @@ fn cli_solve_prints_the_documented_json_keys() {
 #[test]
 fn victoria_park_reaches_the_converged_optimum() {
     let ds = Dataset::load(&data("victoria_park.txt")).unwrap();
-    assert_eq!((ds.poses.len(), ds.landmarks.len(), ds.graph.len()), (6969, 151, 10608));
-    let options = SolveOptions { prior_sigma: Some(0.01), ..SolveOptions::default() };
+    assert_eq!(
+        (ds.poses.len(), ds.landmarks.len(), ds.graph.len()),
+        (6969, 151, 10608)
+    );
+    let options = SolveOptions {
+        prior_sigma: Some(0.01),
+        ..SolveOptions::default()
+    };
     let out = solve_dataset(&ds, &options, &NoClock).unwrap();
     assert_eq!(out.init, InitMode::Staged);
-    assert!(relative(out.chi2_final, 4678.439) < 1e-6, "chi2_final {}", out.chi2_final);
-    let Some(Variable::Pose2(_)) = out.values.variable(Key::pose(6968)) else { panic!("no final pose") };
+    assert!(
+        relative(out.chi2_final, 4678.439) < 1e-6,
+        "chi2_final {}",
+        out.chi2_final
+    );
+    let Some(Variable::Pose2(_)) = out.values.variable(Key::pose(6968)) else {
+        panic!("no final pose")
+    };
 }

@@ -98,7 +98,11 @@ struct Report {
 /// source tree the binary was built from.
 fn shipped_dir() -> PathBuf {
     let local = PathBuf::from("tests/data");
-    if local.is_dir() { local } else { Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data") }
+    if local.is_dir() {
+        local
+    } else {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data")
+    }
 }
 
 /// Candidate directories for the large datasets, in search order.
@@ -125,9 +129,16 @@ fn peak_rss_mb() -> Option<f64> {
 fn gtsam_reference(dir: &Path, file: &str) -> (Option<f64>, Option<f64>) {
     let stem = file.rsplit_once('.').map_or(file, |(s, _)| s);
     let path = dir.join("reference").join(format!("{stem}.json"));
-    let Ok(text) = std::fs::read_to_string(path) else { return (None, None) };
-    let Ok(json) = serde_json::from_str::<serde_json::Value>(&text) else { return (None, None) };
-    (json["lm"]["time_s"].as_f64(), json["lm"]["chi2_final"].as_f64())
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return (None, None);
+    };
+    let Ok(json) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return (None, None);
+    };
+    (
+        json["lm"]["time_s"].as_f64(),
+        json["lm"]["chi2_final"].as_f64(),
+    )
 }
 
 fn bench_dataset(path: &Path, repeats: usize, reference_dir: &Path) -> anyhow::Result<DatasetRow> {
@@ -151,7 +162,10 @@ fn bench_dataset(path: &Path, repeats: usize, reference_dir: &Path) -> anyhow::R
     }
     let outcome = last_outcome.context("no run")?;
     let solve = percentile(&solve_s, 0.5);
-    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
     let (gtsam_time, gtsam_chi2) = gtsam_reference(reference_dir, &name);
     Ok(DatasetRow {
         solve_s: solve,
@@ -159,7 +173,11 @@ fn bench_dataset(path: &Path, repeats: usize, reference_dir: &Path) -> anyhow::R
         marginal_s: percentile(&marginal_s, 0.5),
         chi2_final: outcome.chi2_final,
         iterations: outcome.iterations,
-        init: if outcome.init == InitMode::Staged { "staged" } else { "file" },
+        init: if outcome.init == InitMode::Staged {
+            "staged"
+        } else {
+            "file"
+        },
         gtsam_lm_time_s: gtsam_time,
         gtsam_chi2_final: gtsam_chi2,
     })
@@ -171,7 +189,11 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
     let mut files: Vec<PathBuf> = SHIPPED.iter().map(|f| shipped.join(f)).collect();
     let mut skipped = Vec::new();
     for name in LARGE {
-        match large_dirs().into_iter().map(|d| d.join(name)).find(|p| p.is_file()) {
+        match large_dirs()
+            .into_iter()
+            .map(|d| d.join(name))
+            .find(|p| p.is_file())
+        {
             Some(p) => files.push(p),
             None => skipped.push(format!(
                 "{name} (not found in $SIGHTLINE_DATA, ../shared/data or /work/shared/data)"
@@ -187,10 +209,15 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         let params = SyntheticParams::default();
         let start = Instant::now();
         let mut clock = || start.elapsed().as_secs_f64();
-        let run = run_online(&params, SmootherParams::default(), &mut clock).context("online sequence")?;
+        let run = run_online(&params, SmootherParams::default(), &mut clock)
+            .context("online sequence")?;
         let total_s = start.elapsed().as_secs_f64();
-        let w1000 = run.window(1000).context("the online run is shorter than 1,000 keyframes")?;
-        let w5000 = run.window(5000).context("the online run is shorter than 5,000 keyframes")?;
+        let w1000 = run
+            .window(1000)
+            .context("the online run is shorter than 1,000 keyframes")?;
+        let w5000 = run
+            .window(5000)
+            .context("the online run is shorter than 5,000 keyframes")?;
         Some(OnlineRow {
             median_ms_1000: w1000.median_ms,
             p99_ms_1000: w1000.p99_ms,
@@ -205,7 +232,10 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
     };
     let mut datasets = BTreeMap::new();
     for path in files {
-        let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
         if args.only.as_deref().is_some_and(|o| !name.contains(o)) {
             continue;
         }
@@ -216,10 +246,16 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         if !args.json {
             eprintln!("bench smoother: {name} ...");
         }
-        let row = bench_dataset(&path, args.repeats, &shipped).with_context(|| format!("{}", path.display()))?;
+        let row = bench_dataset(&path, args.repeats, &shipped)
+            .with_context(|| format!("{}", path.display()))?;
         datasets.insert(name, row);
     }
-    let report = Report { datasets, skipped, online, peak_rss_mb: peak_rss_mb() };
+    let report = Report {
+        datasets,
+        skipped,
+        online,
+        peak_rss_mb: peak_rss_mb(),
+    };
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     if args.json {
@@ -235,7 +271,15 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
     writeln!(
         out,
         "{:<36} {:>6} {:>5} {:>10} {:>12} {:>11} {:>16} {:>12} {:>8}",
-        "dataset", "init", "iters", "solve (s)", "per iter (s)", "marg. (s)", "chi2_final", "GTSAM LM (s)", "ratio"
+        "dataset",
+        "init",
+        "iters",
+        "solve (s)",
+        "per iter (s)",
+        "marg. (s)",
+        "chi2_final",
+        "GTSAM LM (s)",
+        "ratio"
     )?;
     for (name, d) in &r.datasets {
         let (gtsam, ratio) = match d.gtsam_lm_time_s {
@@ -245,15 +289,31 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
         writeln!(
             out,
             "{:<36} {:>6} {:>5} {:>10.4} {:>12.5} {:>11.5} {:>16.9e} {:>12} {:>8}",
-            name, d.init, d.iterations, d.solve_s, d.per_iteration_s, d.marginal_s, d.chi2_final, gtsam, ratio
+            name,
+            d.init,
+            d.iterations,
+            d.solve_s,
+            d.per_iteration_s,
+            d.marginal_s,
+            d.chi2_final,
+            gtsam,
+            ratio
         )?;
     }
     for s in &r.skipped {
         writeln!(out, "skipped: {s}")?;
     }
     if let Some(o) = &r.online {
-        writeln!(out, "online sequence ({} keyframes, {} factors, {:.1} s total):", o.keyframes, o.factors, o.total_s)?;
-        writeln!(out, "  at 1,000 keyframes: median {:.3} ms, p99 {:.3} ms", o.median_ms_1000, o.p99_ms_1000)?;
+        writeln!(
+            out,
+            "online sequence ({} keyframes, {} factors, {:.1} s total):",
+            o.keyframes, o.factors, o.total_s
+        )?;
+        writeln!(
+            out,
+            "  at 1,000 keyframes: median {:.3} ms, p99 {:.3} ms",
+            o.median_ms_1000, o.p99_ms_1000
+        )?;
         writeln!(
             out,
             "  at 5,000 keyframes: median {:.3} ms, p99 {:.3} ms, max {:.3} ms",

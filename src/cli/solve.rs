@@ -50,9 +50,12 @@ INITIALISATION: with --init auto (the default) a file whose poses are all given 
 is solved from those values, like GTSAM. A file without vertex lines (victoria_park.txt: poses \
 from composing odometry, landmarks from first sightings) is dead reckoning, from which batch \
 LM stalls (GTSAM: chi2 2.1e5 after 100 iterations). It is initialised in stages instead: the \
-trajectory is fed pose by pose, and every --stage-poses poses the graph so far is solved by \
-batch LM from the previous stage's optimum, new poses predicted by odometry from the optimised \
-ones; then the whole graph is solved once more. --init file forces the raw start.
+trajectory is fed --stage-poses poses at a time, new poses predicted by odometry from the \
+current estimate and new landmarks from their first sighting; whenever the factors added since \
+the last solve disagree with that prediction (mean whitened chi2 per component above \
+--stage-chi2, i.e. at a loop closure) the graph so far gets --stage-iterations LM iterations; \
+then the whole graph is solved to convergence. On victoria_park.txt this reaches chi2 4678.439. \
+--init file forces the raw start; --init staged forces staging.
 
 INCREMENTAL: step i adds pose i with every factor whose largest pose index is i (the prior with \
 the first pose), through Smoother::update; new variables are predicted from the current estimate.
@@ -89,8 +92,15 @@ pub struct SolveArgs {
     #[arg(long, value_enum, default_value = "auto")]
     pub init: InitArg,
     /// Poses per stage of the staged initialisation.
-    #[arg(long, value_name = "N", default_value_t = 250)]
+    #[arg(long, value_name = "N", default_value_t = 25)]
     pub stage_poses: usize,
+    /// Solve a stage only when the factors added since the last solve have a mean whitened chi2
+    /// per residual component above this at the predicted values (0: solve every stage).
+    #[arg(long, value_name = "T", default_value_t = 16.0)]
+    pub stage_chi2: f64,
+    /// Iteration limit of each stage's solve.
+    #[arg(long, value_name = "N", default_value_t = 2)]
+    pub stage_iterations: usize,
     /// Iteration limit of each batch solve.
     #[arg(long, value_name = "N", default_value_t = 100)]
     pub max_iterations: usize,
@@ -119,15 +129,27 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
     {
         bail!("--prior-sigma must be a finite number > 0, got {s}");
     }
+    if !(args.stage_chi2.is_finite() && args.stage_chi2 >= 0.0) {
+        bail!(
+            "--stage-chi2 must be a finite number >= 0, got {}",
+            args.stage_chi2
+        );
+    }
     if args.stage_poses == 0 {
         bail!("--stage-poses must be at least 1");
     }
     let dataset = Dataset::load(&args.file)?;
     let marginal = match args.marginal.as_deref() {
         None => None,
-        Some("last") => Some(dataset.last_pose().context("--marginal last: the file has no pose")?),
+        Some("last") => Some(
+            dataset
+                .last_pose()
+                .context("--marginal last: the file has no pose")?,
+        ),
         Some(text) => {
-            let key: Key = text.parse().map_err(|e: String| anyhow::anyhow!("--marginal: {e}"))?;
+            let key: Key = text
+                .parse()
+                .map_err(|e: String| anyhow::anyhow!("--marginal: {e}"))?;
             if !dataset.values.contains(key) {
                 bail!("--marginal {text}: the file has no variable {key}");
             }
@@ -147,6 +169,8 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
             InitArg::Staged => InitMode::Staged,
         },
         stage_poses: args.stage_poses,
+        stage_chi2: args.stage_chi2,
+        stage_iterations: args.stage_iterations,
         marginal,
         max_iterations: args.max_iterations,
     };
@@ -183,9 +207,12 @@ fn write_file(
     path: &PathBuf,
     f: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> std::io::Result<()>,
 ) -> anyhow::Result<()> {
-    let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut w = std::io::BufWriter::new(file);
-    f(&mut w).and_then(|_| w.flush()).with_context(|| format!("cannot write {}", path.display()))
+    f(&mut w)
+        .and_then(|_| w.flush())
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// The JSON object `--json` prints (and the data of the printout).
@@ -259,9 +286,14 @@ impl Summary {
             stages: (o.init == InitMode::Staged).then_some(o.stages),
             converged: o.report.as_ref().map(|r| r.converged),
             marginal_key: o.marginal.as_ref().map(|(k, _)| k.to_string()),
-            marginal_tangent_order: o.marginal.as_ref().map(|(k, _)| tangent_order(&o.values, *k)),
+            marginal_tangent_order: o
+                .marginal
+                .as_ref()
+                .map(|(k, _)| tangent_order(&o.values, *k)),
             marginal: o.marginal.as_ref().map(|(_, m)| {
-                (0..m.nrows()).map(|r| (0..m.ncols()).map(|c| m[(r, c)]).collect()).collect()
+                (0..m.nrows())
+                    .map(|r| (0..m.ncols()).map(|c| m[(r, c)]).collect())
+                    .collect()
             }),
             marginal_time_s: o.marginal.as_ref().map(|_| o.marginal_time_s),
             steps: incremental.then_some(step_ms.len()),
@@ -281,7 +313,11 @@ impl Summary {
         let how = if self.mode == "incremental" {
             "incremental (Smoother::update, pose by pose)".to_string()
         } else if self.init == "staged" {
-            format!("{} batch, staged initialisation ({} stages)", self.method, self.stages.unwrap_or(0))
+            format!(
+                "{} batch, staged initialisation ({} stages)",
+                self.method,
+                self.stages.unwrap_or(0)
+            )
         } else {
             format!("{} batch from the file's initial values", self.method)
         };
@@ -293,12 +329,28 @@ impl Summary {
             Some(false) => ", NOT converged",
             None => "",
         };
-        writeln!(out, "  {} iterations in {:.4} s{converged}", self.iterations, self.time_s)?;
-        if let (Some(med), Some(p99), Some(max)) = (self.step_ms_median, self.step_ms_p99, self.step_ms_max) {
-            writeln!(out, "  update time: median {med:.3} ms, p99 {p99:.3} ms, max {max:.3} ms")?;
+        writeln!(
+            out,
+            "  {} iterations in {:.4} s{converged}",
+            self.iterations, self.time_s
+        )?;
+        if let (Some(med), Some(p99), Some(max)) =
+            (self.step_ms_median, self.step_ms_p99, self.step_ms_max)
+        {
+            writeln!(
+                out,
+                "  update time: median {med:.3} ms, p99 {p99:.3} ms, max {max:.3} ms"
+            )?;
         }
-        if let (Some(key), Some(m), Some(order)) = (&self.marginal_key, &self.marginal, self.marginal_tangent_order) {
-            writeln!(out, "  marginal covariance of {key}, tangent order {order}:")?;
+        if let (Some(key), Some(m), Some(order)) = (
+            &self.marginal_key,
+            &self.marginal,
+            self.marginal_tangent_order,
+        ) {
+            writeln!(
+                out,
+                "  marginal covariance of {key}, tangent order {order}:"
+            )?;
             for row in m {
                 let cells: Vec<String> = row.iter().map(|v| format!("{v:>14.6e}")).collect();
                 writeln!(out, "    {}", cells.join(" "))?;
