@@ -155,14 +155,18 @@ fn step_values(ds: &Dataset, step: &Step, known: &Values) -> Values {
     for _ in 0..2 {
         for &e in &step.edges {
             let edge = &ds.file.edges[e];
-            if has(edge.from, &new) && !has(edge.to, &new) {
-                if let Some(v) = get(edge.from, &new).and_then(|from| predict_to(edge, &from)) {
-                    new.insert_variable(edge.to, v);
-                }
-            } else if has(edge.to, &new) && !has(edge.from, &new) {
-                if let Some(v) = get(edge.to, &new).and_then(|to| predict_from(edge, &to)) {
-                    new.insert_variable(edge.from, v);
-                }
+            let (from_known, to_known) = (has(edge.from, &new), has(edge.to, &new));
+            let predicted = match (from_known, to_known) {
+                (true, false) => get(edge.from, &new)
+                    .and_then(|from| predict_to(edge, &from))
+                    .map(|v| (edge.to, v)),
+                (false, true) => get(edge.to, &new)
+                    .and_then(|to| predict_from(edge, &to))
+                    .map(|v| (edge.from, v)),
+                _ => None,
+            };
+            if let Some((key, v)) = predicted {
+                new.insert_variable(key, v);
             }
         }
     }
