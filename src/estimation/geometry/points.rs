@@ -1,7 +1,8 @@
 //! Points: vector spaces as manifolds.
 
-use nalgebra::{DVector, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Vector2, Vector3};
 
+use super::{Group, LocalJacobian};
 use crate::estimation::manifold::Manifold;
 
 /// A 2-D point (a planar landmark), tangent `[dx, dy]`.
@@ -43,5 +44,41 @@ impl Manifold for Point3 {
     }
     fn local(&self, other: &Self) -> DVector<f64> {
         DVector::from_column_slice((other.0 - self.0).as_slice())
+    }
+}
+
+impl LocalJacobian for Point2 {
+    fn local_jacobian(&self, _other: &Self) -> DMatrix<f64> {
+        DMatrix::identity(2, 2)
+    }
+}
+
+impl LocalJacobian for Point3 {
+    fn local_jacobian(&self, _other: &Self) -> DMatrix<f64> {
+        DMatrix::identity(3, 3)
+    }
+}
+
+impl Group for Point2 {
+    fn identity() -> Self {
+        Point2(Vector2::zeros())
+    }
+    fn compose(&self, other: &Self) -> Self {
+        Point2(self.0 + other.0)
+    }
+    fn inverse(&self) -> Self {
+        Point2(-self.0)
+    }
+}
+
+impl Group for Point3 {
+    fn identity() -> Self {
+        Point3(Vector3::zeros())
+    }
+    fn compose(&self, other: &Self) -> Self {
+        Point3(self.0 + other.0)
+    }
+    fn inverse(&self) -> Self {
+        Point3(-self.0)
     }
 }
