@@ -1,1 +1,1011 @@
 //! Sparse linear algebra for the smoother: block-sparse normal equations, orderings, faer Cholesky.
+//!
+//! The pieces, in the order a solver uses them:
+//! - [`BlockLayout`]: which variable sits at which scalar column (an explicit, deterministic
+//!   ordering; by default the elimination ordering itself, from AMD on the *variable* graph).
+//! - [`BlockPattern`]: the lower-triangular CSC sparsity of `H = Σ AᵀA` for that layout and a
+//!   list of factor key sets, with the CSC slot of every (factor, key pair) precomputed, so each
+//!   iteration only scatters.
+//! - [`NormalEquations`]: the numeric `H` and `rhs = −Σ Aᵀb` assembled from [`LinearFactor`]s.
+//! - [`SparseCholesky`]: faer's symbolic analysis done once per pattern and a numeric `LLᵀ` per
+//!   iteration; a non-positive pivot becomes [`EstimationError::NotPositiveDefinite`] naming the
+//!   variable whose column failed.
+
+use std::collections::BTreeMap;
+
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::llt::factor::{LltError, LltRegularization};
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
+    factorize_symbolic_cholesky, supernodal::SupernodalLltRef,
+};
+use faer::sparse::linalg::{SupernodalThreshold, amd};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Conj, MatMut, Par, Side};
+use nalgebra::DMatrix;
+
+use super::error::EstimationError;
+use super::factor::LinearFactor;
+use super::key::Key;
+use super::values::Values;
+
+/// Which variable occupies which scalar columns of the linear system.
+///
+/// Blocks are stored in column order; a key's tangent components occupy
+/// `offset(b)..offset(b) + dim(b)` in its type's tangent order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BlockLayout {
+    keys: Vec<Key>,
+    offsets: Vec<usize>,
+    index: BTreeMap<Key, usize>,
+}
+
+impl BlockLayout {
+    /// A layout placing `keys` in the given order, with dimensions taken from `values`.
+    pub fn new(keys: &[Key], values: &Values) -> Result<Self, EstimationError> {
+        let mut offsets = Vec::with_capacity(keys.len() + 1);
+        let mut index = BTreeMap::new();
+        let mut off = 0;
+        for (b, &k) in keys.iter().enumerate() {
+            let v = values.variable(k).ok_or(EstimationError::MissingKey(k))?;
+            if index.insert(k, b).is_some() {
+                return Err(EstimationError::Invalid(format!(
+                    "key {k} appears twice in a variable ordering"
+                )));
+            }
+            offsets.push(off);
+            off += v.dim();
+        }
+        offsets.push(off);
+        Ok(BlockLayout {
+            keys: keys.to_vec(),
+            offsets,
+            index,
+        })
+    }
+
+    /// Number of variables (blocks).
+    pub fn n_blocks(&self) -> usize {
+        self.keys.len()
+    }
+
+    /// Total scalar dimension.
+    pub fn dim(&self) -> usize {
+        *self.offsets.last().unwrap_or(&0)
+    }
+
+    /// Keys in column order.
+    pub fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+
+    /// Block position of `key`.
+    pub fn block_of(&self, key: Key) -> Option<usize> {
+        self.index.get(&key).copied()
+    }
+
+    /// First scalar column of block `b`.
+    pub fn offset(&self, b: usize) -> usize {
+        self.offsets[b]
+    }
+
+    /// Tangent dimension of block `b`.
+    pub fn block_dim(&self, b: usize) -> usize {
+        self.offsets[b + 1] - self.offsets[b]
+    }
+
+    /// The key whose block contains scalar column `col`.
+    pub fn key_at_scalar(&self, col: usize) -> Option<Key> {
+        if col >= self.dim() {
+            return None;
+        }
+        // offsets is sorted; the block is the last offset <= col.
+        let b = self.offsets.partition_point(|&o| o <= col) - 1;
+        self.keys.get(b).copied()
+    }
+
+    /// `values` with every variable retracted by its slice of `delta`.
+    pub fn retract(&self, values: &Values, delta: &[f64]) -> Values {
+        let mut out = values.clone();
+        for (b, &k) in self.keys.iter().enumerate() {
+            if let Some(v) = out.variable_mut(k) {
+                *v = v.retract(&delta[self.offsets[b]..self.offsets[b + 1]]);
+            }
+        }
+        out
+    }
+}
+
+/// How variables are ordered for elimination.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum OrderingMethod {
+    /// AMD on the variable (block) graph, expanded to scalars: a cheaper ordering, natural
+    /// supernodes, and the layout *is* the elimination order (faer gets the identity).
+    #[default]
+    BlockAmd,
+    /// Variables in key order; faer's AMD on the scalar pattern.
+    ScalarAmd,
+    /// Variables in key order, no reordering (for tests and tiny problems).
+    Natural,
+}
+
+/// The distinct keys touched by `factor_keys`, in first-seen order of key (sorted).
+pub fn graph_keys<'a>(factor_keys: impl IntoIterator<Item = &'a [Key]>) -> Vec<Key> {
+    let mut set = std::collections::BTreeSet::new();
+    for ks in factor_keys {
+        set.extend(ks.iter().copied());
+    }
+    set.into_iter().collect()
+}
+
+/// Elimination order of `keys` by AMD on the variable graph induced by `factor_keys`, with the
+/// keys in `last` (in that order) placed at the end. Deterministic: the input is built in key
+/// order and AMD has no randomness.
+pub fn block_amd_order<'a>(
+    keys: &[Key],
+    factor_keys: impl IntoIterator<Item = &'a [Key]>,
+    last: &[Key],
+) -> Result<Vec<Key>, EstimationError> {
+    let pos: BTreeMap<Key, usize> = keys.iter().enumerate().map(|(i, &k)| (k, i)).collect();
+    let mut is_last = vec![false; keys.len()];
+    for k in last {
+        let &i = pos.get(k).ok_or(EstimationError::MissingKey(*k))?;
+        if is_last[i] {
+            return Err(EstimationError::Invalid(format!("key {k} requested twice")));
+        }
+        is_last[i] = true;
+    }
+    // Compress the free blocks to 0..m.
+    let mut free_index = vec![usize::MAX; keys.len()];
+    let mut free: Vec<usize> = Vec::new();
+    for i in 0..keys.len() {
+        if !is_last[i] {
+            free_index[i] = free.len();
+            free.push(i);
+        }
+    }
+    let m = free.len();
+    let mut adj: Vec<Vec<usize>> = vec![Vec::new(); m];
+    let mut blocks = Vec::new();
+    for ks in factor_keys {
+        blocks.clear();
+        for k in ks {
+            let &i = pos.get(k).ok_or(EstimationError::MissingKey(*k))?;
+            if !is_last[i] {
+                blocks.push(free_index[i]);
+            }
+        }
+        for &a in &blocks {
+            for &b in &blocks {
+                if a != b {
+                    adj[a].push(b);
+                }
+            }
+        }
+    }
+    let mut col_ptr = Vec::with_capacity(m + 1);
+    let mut row_idx = Vec::new();
+    col_ptr.push(0usize);
+    for list in &mut adj {
+        list.sort_unstable();
+        list.dedup();
+        row_idx.extend_from_slice(list);
+        col_ptr.push(row_idx.len());
+    }
+    let mut perm = vec![0usize; m];
+    let mut perm_inv = vec![0usize; m];
+    if m > 0 {
+        let sym = SymbolicSparseColMatRef::new_checked(m, m, &col_ptr, None, &row_idx);
+        let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(m, row_idx.len()))
+            .map_err(|_| EstimationError::Invalid("out of memory computing an ordering".into()))?;
+        amd::order(
+            &mut perm,
+            &mut perm_inv,
+            sym,
+            amd::Control::default(),
+            MemStack::new(&mut mem),
+        )
+        .map_err(|e| EstimationError::Invalid(format!("AMD ordering failed: {e:?}")))?;
+    }
+    let mut order: Vec<Key> = perm.iter().map(|&p| keys[free[p]]).collect();
+    order.extend_from_slice(last);
+    Ok(order)
+}
+
+/// Where an off-diagonal or diagonal block of one factor lands in the CSC values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct PairSlot {
+    /// Position of the row key in the factor's key list.
+    a: u32,
+    /// Position of the column key in the factor's key list.
+    b: u32,
+    /// Offset of the row block within each column of the column block, after the diagonal
+    /// part; `u32::MAX` for a diagonal block.
+    base: u32,
+}
+
+const DIAGONAL: u32 = u32::MAX;
+
+/// Lower-triangular CSC sparsity of the normal equations for a [`BlockLayout`] and a fixed
+/// list of factor key sets, with each factor's scatter slots precomputed.
+#[derive(Clone, Debug)]
+pub struct BlockPattern {
+    layout: BlockLayout,
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    /// Per factor: block of each key position.
+    factor_blocks: Vec<Vec<u32>>,
+    /// Per factor: its range in `slots`.
+    factor_slot_range: Vec<(u32, u32)>,
+    slots: Vec<PairSlot>,
+}
+
+impl BlockPattern {
+    /// The pattern of `Σ AᵀA` for factors touching `factor_keys`, in `layout`'s column order.
+    pub fn new<'a>(
+        layout: BlockLayout,
+        factor_keys: impl IntoIterator<Item = &'a [Key]>,
+    ) -> Result<Self, EstimationError> {
+        let nb = layout.n_blocks();
+        let mut factor_blocks: Vec<Vec<u32>> = Vec::new();
+        let mut below: Vec<Vec<u32>> = vec![Vec::new(); nb];
+        for ks in factor_keys {
+            let mut fb = Vec::with_capacity(ks.len());
+            for k in ks {
+                let b = layout.block_of(*k).ok_or(EstimationError::MissingKey(*k))?;
+                fb.push(b as u32);
+            }
+            for &i in &fb {
+                for &j in &fb {
+                    if i > j {
+                        below[j as usize].push(i);
+                    }
+                }
+            }
+            factor_blocks.push(fb);
+        }
+        // Per block column: sorted distinct row blocks below the diagonal, with their offset
+        // inside each scalar column (after the lower part of the diagonal block).
+        let mut col_blocks: Vec<Vec<(u32, u32)>> = Vec::with_capacity(nb);
+        for list in &mut below {
+            list.sort_unstable();
+            list.dedup();
+            let mut acc = 0u32;
+            let mut v = Vec::with_capacity(list.len());
+            for &i in list.iter() {
+                v.push((i, acc));
+                acc += layout.block_dim(i as usize) as u32;
+            }
+            col_blocks.push(v);
+        }
+        let n = layout.dim();
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::new();
+        col_ptr.push(0);
+        for (j, blocks) in col_blocks.iter().enumerate() {
+            let (oj, dj) = (layout.offset(j), layout.block_dim(j));
+            for c in 0..dj {
+                row_idx.extend(oj + c..oj + dj);
+                for &(i, _) in blocks {
+                    let oi = layout.offset(i as usize);
+                    row_idx.extend(oi..oi + layout.block_dim(i as usize));
+                }
+                col_ptr.push(row_idx.len());
+            }
+        }
+        let mut slots = Vec::new();
+        let mut factor_slot_range = Vec::with_capacity(factor_blocks.len());
+        for fb in &factor_blocks {
+            let start = slots.len() as u32;
+            for (a, &i) in fb.iter().enumerate() {
+                for (b, &j) in fb.iter().enumerate() {
+                    let base = if i == j {
+                        DIAGONAL
+                    } else if i > j {
+                        let list = &col_blocks[j as usize];
+                        let p = list.partition_point(|&(r, _)| r < i);
+                        list[p].1
+                    } else {
+                        continue;
+                    };
+                    slots.push(PairSlot {
+                        a: a as u32,
+                        b: b as u32,
+                        base,
+                    });
+                }
+            }
+            factor_slot_range.push((start, slots.len() as u32));
+        }
+        Ok(BlockPattern {
+            layout,
+            col_ptr,
+            row_idx,
+            factor_blocks,
+            factor_slot_range,
+            slots,
+        })
+    }
+
+    /// The layout the pattern was built for.
+    pub fn layout(&self) -> &BlockLayout {
+        &self.layout
+    }
+
+    /// Scalar dimension.
+    pub fn dim(&self) -> usize {
+        self.layout.dim()
+    }
+
+    /// Stored entries (lower triangle).
+    pub fn nnz(&self) -> usize {
+        self.row_idx.len()
+    }
+
+    /// Number of factors the pattern was built for.
+    pub fn n_factors(&self) -> usize {
+        self.factor_blocks.len()
+    }
+
+    /// The CSC column pointers.
+    pub fn col_ptr(&self) -> &[usize] {
+        &self.col_ptr
+    }
+
+    /// The CSC row indices (sorted within each column, diagonal first).
+    pub fn row_idx(&self) -> &[usize] {
+        &self.row_idx
+    }
+
+    /// A faer view of the symbolic structure.
+    pub fn symbolic(&self) -> SymbolicSparseColMatRef<'_, usize> {
+        let n = self.dim();
+        // Built sorted and in range above; the checked constructor re-verifies cheaply.
+        SymbolicSparseColMatRef::new_checked(n, n, &self.col_ptr, None, &self.row_idx)
+    }
+
+    /// Index of the diagonal entry of scalar column `c` in the values array.
+    pub fn diagonal_slot(&self, c: usize) -> usize {
+        self.col_ptr[c]
+    }
+
+    /// Whether `other` has the identical layout and sparsity (symbolic analyses are shareable).
+    pub fn same_structure(&self, other: &BlockPattern) -> bool {
+        self.layout.keys == other.layout.keys
+            && self.layout.offsets == other.layout.offsets
+            && self.col_ptr == other.col_ptr
+            && self.row_idx == other.row_idx
+    }
+}
+
+/// Numeric normal equations `H δ = rhs` with `H = Σ AᵀA` (lower triangle, CSC values in a
+/// [`BlockPattern`]'s order) and `rhs = −Σ Aᵀb`, plus `Σ‖b‖²`.
+#[derive(Clone, Debug)]
+pub struct NormalEquations {
+    /// CSC values of the lower triangle of `H`.
+    pub h: Vec<f64>,
+    /// Right-hand side `−Aᵀb`.
+    pub rhs: Vec<f64>,
+    /// `Σ‖b‖²`, the linearised chi2 at δ = 0.
+    pub b_squared: f64,
+}
+
+impl NormalEquations {
+    /// Assembles from linear factors given in the pattern's factor order.
+    pub fn assemble(
+        pattern: &BlockPattern,
+        factors: &[LinearFactor],
+    ) -> Result<Self, EstimationError> {
+        let mut out = NormalEquations {
+            h: vec![0.0; pattern.nnz()],
+            rhs: vec![0.0; pattern.dim()],
+            b_squared: 0.0,
+        };
+        out.reassemble(pattern, factors)?;
+        Ok(out)
+    }
+
+    /// Re-assembles in place (no allocation when the pattern is unchanged).
+    pub fn reassemble(
+        &mut self,
+        pattern: &BlockPattern,
+        factors: &[LinearFactor],
+    ) -> Result<(), EstimationError> {
+        if factors.len() != pattern.n_factors() {
+            return Err(EstimationError::Invalid(format!(
+                "{} linear factors for a pattern built from {}",
+                factors.len(),
+                pattern.n_factors()
+            )));
+        }
+        self.h.clear();
+        self.h.resize(pattern.nnz(), 0.0);
+        self.rhs.clear();
+        self.rhs.resize(pattern.dim(), 0.0);
+        self.b_squared = 0.0;
+        let layout = &pattern.layout;
+        for (f, lf) in factors.iter().enumerate() {
+            let blocks = &pattern.factor_blocks[f];
+            if lf.jacobians.len() != blocks.len() {
+                return Err(EstimationError::Invalid(format!(
+                    "linear factor {f} has {} Jacobian blocks for {} keys",
+                    lf.jacobians.len(),
+                    blocks.len()
+                )));
+            }
+            let m = lf.b.len();
+            for (p, (jac, &blk)) in lf.jacobians.iter().zip(blocks).enumerate() {
+                let d = layout.block_dim(blk as usize);
+                if jac.nrows() != m || jac.ncols() != d {
+                    return Err(EstimationError::Invalid(format!(
+                        "linear factor {f}: Jacobian {p} is {}×{}, expected {m}×{d}",
+                        jac.nrows(),
+                        jac.ncols()
+                    )));
+                }
+            }
+            let b = lf.b.as_slice();
+            self.b_squared += b.iter().map(|v| v * v).sum::<f64>();
+            for (jac, &blk) in lf.jacobians.iter().zip(blocks) {
+                let o = layout.offset(blk as usize);
+                let a = jac.as_slice();
+                for c in 0..jac.ncols() {
+                    self.rhs[o + c] -= dot(&a[c * m..(c + 1) * m], b);
+                }
+            }
+            let (s0, s1) = pattern.factor_slot_range[f];
+            for slot in &pattern.slots[s0 as usize..s1 as usize] {
+                let ja = &lf.jacobians[slot.a as usize];
+                let jb = &lf.jacobians[slot.b as usize];
+                let (aa, ab) = (ja.as_slice(), jb.as_slice());
+                let bj = blocks[slot.b as usize] as usize;
+                let (oj, dj) = (layout.offset(bj), layout.block_dim(bj));
+                for c in 0..dj {
+                    let start = pattern.col_ptr[oj + c];
+                    let colb = &ab[c * m..(c + 1) * m];
+                    if slot.base == DIAGONAL {
+                        for r in c..dj {
+                            self.h[start + r - c] += dot(&aa[r * m..(r + 1) * m], colb);
+                        }
+                    } else {
+                        let s = start + (dj - c) + slot.base as usize;
+                        for r in 0..ja.ncols() {
+                            self.h[s + r] += dot(&aa[r * m..(r + 1) * m], colb);
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The diagonal of `H` (for diagonal damping).
+    pub fn diagonal(&self, pattern: &BlockPattern) -> Vec<f64> {
+        (0..pattern.dim())
+            .map(|c| self.h[pattern.diagonal_slot(c)])
+            .collect()
+    }
+}
+
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    x.iter().zip(y).map(|(a, b)| a * b).sum()
+}
+
+/// `Σ_f ‖b_f + Σ_k A_k δ_k‖²`: the linearised chi2 after a step, evaluated factor by factor
+/// (exact, no cancellation against `Σ‖b‖²`).
+pub fn linearized_chi2(pattern: &BlockPattern, factors: &[LinearFactor], delta: &[f64]) -> f64 {
+    let layout = &pattern.layout;
+    let mut total = 0.0;
+    let mut r = Vec::new();
+    for (f, lf) in factors.iter().enumerate() {
+        r.clear();
+        r.extend_from_slice(lf.b.as_slice());
+        let m = r.len();
+        for (jac, &blk) in lf.jacobians.iter().zip(&pattern.factor_blocks[f]) {
+            let o = layout.offset(blk as usize);
+            let a = jac.as_slice();
+            for c in 0..jac.ncols() {
+                let dc = delta[o + c];
+                for (ri, ai) in r.iter_mut().zip(&a[c * m..(c + 1) * m]) {
+                    *ri += ai * dc;
+                }
+            }
+        }
+        total += r.iter().map(|v| v * v).sum::<f64>();
+    }
+    total
+}
+
+/// Scalar ordering handed to faer's symbolic analysis.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScalarOrdering {
+    /// The layout is already the elimination order.
+    Identity,
+    /// faer's AMD on the scalar pattern.
+    Amd,
+}
+
+/// Simplicial or supernodal Cholesky.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum FactorVariant {
+    /// faer decides from the flop / nnz ratio.
+    #[default]
+    Auto,
+    /// Column by column (very sparse factors).
+    Simplicial,
+    /// Dense blocks per supernode (BLAS-3).
+    Supernodal,
+}
+
+/// A sparse `LLᵀ` of the normal equations: faer's symbolic analysis (done once per pattern) and
+/// caller-owned numeric buffers reused by every factorisation.
+pub struct SparseCholesky {
+    symbolic: SymbolicCholesky<usize>,
+    l_values: Vec<f64>,
+    mem: MemBuffer,
+    par: Par,
+    factored: bool,
+    n: usize,
+    identity_ordered: bool,
+}
+
+impl std::fmt::Debug for SparseCholesky {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SparseCholesky")
+            .field("n", &self.n)
+            .field("factor_nnz", &self.l_values.len())
+            .field("supernodal", &self.is_supernodal())
+            .field("factored", &self.factored)
+            .finish()
+    }
+}
+
+impl SparseCholesky {
+    /// Symbolic analysis of `pattern`, letting faer choose simplicial or supernodal.
+    pub fn analyze(
+        pattern: &BlockPattern,
+        ordering: ScalarOrdering,
+    ) -> Result<Self, EstimationError> {
+        Self::analyze_with(pattern, ordering, FactorVariant::Auto)
+    }
+
+    /// Symbolic analysis of `pattern` with the factorisation variant chosen by the caller.
+    pub fn analyze_with(
+        pattern: &BlockPattern,
+        ordering: ScalarOrdering,
+        variant: FactorVariant,
+    ) -> Result<Self, EstimationError> {
+        // faer's `Identity` ordering skips the lower → upper conversion the symbolic analysis
+        // expects, so the identity is passed as a custom permutation instead.
+        let n = pattern.dim();
+        let identity: Vec<usize> = (0..n).collect();
+        let perm = faer::perm::PermRef::new_checked(&identity, &identity, n);
+        let ord = match ordering {
+            ScalarOrdering::Identity => SymmetricOrdering::Custom(perm),
+            ScalarOrdering::Amd => SymmetricOrdering::Amd,
+        };
+        let params = CholeskySymbolicParams {
+            supernodal_flop_ratio_threshold: match variant {
+                FactorVariant::Auto => SupernodalThreshold::AUTO,
+                FactorVariant::Simplicial => SupernodalThreshold::FORCE_SIMPLICIAL,
+                FactorVariant::Supernodal => SupernodalThreshold::FORCE_SUPERNODAL,
+            },
+            ..Default::default()
+        };
+        let symbolic = factorize_symbolic_cholesky(pattern.symbolic(), Side::Lower, ord, params)
+            .map_err(|e| EstimationError::Invalid(format!("symbolic Cholesky failed: {e:?}")))?;
+        let identity_ordered = ordering == ScalarOrdering::Identity;
+        let par = Par::Seq;
+        let req = StackReq::any_of(&[
+            symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+            symbolic.solve_in_place_scratch::<f64>(1, par),
+        ]);
+        let mem = MemBuffer::try_new(req).map_err(|_| {
+            EstimationError::Invalid("out of memory for the Cholesky workspace".into())
+        })?;
+        let l_values = vec![0.0; symbolic.len_val()];
+        Ok(SparseCholesky {
+            symbolic,
+            l_values,
+            mem,
+            par,
+            factored: false,
+            n,
+            identity_ordered,
+        })
+    }
+
+    /// Whether the analysis chose the supernodal (BLAS-3) variant.
+    pub fn is_supernodal(&self) -> bool {
+        matches!(self.symbolic.raw(), SymbolicCholeskyRaw::Supernodal(_))
+    }
+
+    /// Number of stored entries of `L`.
+    pub fn factor_nnz(&self) -> usize {
+        self.symbolic.len_val()
+    }
+
+    /// Numeric factorisation of `h` (values in `pattern`'s CSC order) plus `damping` added to
+    /// the diagonal (`damping[c]` on column `c`, if given). A non-positive pivot is
+    /// [`EstimationError::NotPositiveDefinite`] naming the variable whose column failed.
+    pub fn factorize(
+        &mut self,
+        pattern: &BlockPattern,
+        h: &[f64],
+        damping: Option<&[f64]>,
+    ) -> Result<(), EstimationError> {
+        self.factored = false;
+        let n = pattern.dim();
+        if n != self.n || h.len() != pattern.nnz() {
+            return Err(EstimationError::Invalid(
+                "matrix does not match the analysed pattern".into(),
+            ));
+        }
+        if h.iter().any(|v| !v.is_finite()) {
+            return Err(EstimationError::NonFinite {
+                what: "normal equations",
+                near: None,
+            });
+        }
+        let damped;
+        let values: &[f64] = match damping {
+            Some(d) => {
+                let mut v = h.to_vec();
+                for (c, dc) in d.iter().enumerate() {
+                    v[pattern.diagonal_slot(c)] += dc;
+                }
+                damped = v;
+                &damped
+            }
+            None => h,
+        };
+        let a = SparseColMatRef::new(pattern.symbolic(), values);
+        let result = self.symbolic.factorize_numeric_llt(
+            &mut self.l_values,
+            a,
+            Side::Lower,
+            LltRegularization::default(),
+            self.par,
+            MemStack::new(&mut self.mem),
+            Default::default(),
+        );
+        match result {
+            Ok(_) => {
+                self.factored = true;
+                Ok(())
+            }
+            Err(LltError::NonPositivePivot { index }) => {
+                // The simplicial kernel reports the failing column one-based, the supernodal
+                // (dense) kernel zero-based.
+                let col = match self.symbolic.raw() {
+                    SymbolicCholeskyRaw::Simplicial(_) => index.saturating_sub(1),
+                    SymbolicCholeskyRaw::Supernodal(_) => index,
+                }
+                .min(n.saturating_sub(1));
+                // Map the permuted column back to the layout's column.
+                let original = match self.symbolic.perm() {
+                    Some(p) => p.arrays().0[col],
+                    None => col,
+                };
+                Err(EstimationError::NotPositiveDefinite {
+                    near: pattern.layout().key_at_scalar(original),
+                })
+            }
+        }
+    }
+
+    /// Solves `H x = rhs` in place with the last successful factorisation.
+    pub fn solve_in_place(&mut self, rhs: &mut [f64]) -> Result<(), EstimationError> {
+        if !self.factored {
+            return Err(EstimationError::Invalid(
+                "solve before a successful factorisation".into(),
+            ));
+        }
+        let n = rhs.len();
+        let llt = LltRef::new(&self.symbolic, &self.l_values);
+        let mat = MatMut::from_column_major_slice_mut(rhs, n, 1);
+        llt.solve_in_place_with_conj(Conj::No, mat, self.par, MemStack::new(&mut self.mem));
+        Ok(())
+    }
+
+    /// The trailing `k × k` block of `L` (lower triangular), for an identity-ordered analysis.
+    /// With the last variables ordered last, `L_bb · L_bbᵀ` is their marginal information.
+    pub fn trailing_factor(&self, k: usize) -> Result<DMatrix<f64>, EstimationError> {
+        if !self.factored {
+            return Err(EstimationError::Invalid("no factorisation".into()));
+        }
+        if !self.identity_ordered {
+            return Err(EstimationError::Invalid(
+                "trailing block needs an identity-ordered analysis".into(),
+            ));
+        }
+        let n = self.n;
+        let k = k.min(n);
+        let first = n - k;
+        let mut out = DMatrix::zeros(k, k);
+        match self.symbolic.raw() {
+            SymbolicCholeskyRaw::Simplicial(s) => {
+                let l = s.factor();
+                let (cp, ri) = (l.col_ptr(), l.row_idx());
+                for c in first..n {
+                    let range = cp[c]..cp[c + 1];
+                    for (&r, &x) in ri[range.clone()].iter().zip(&self.l_values[range]) {
+                        if r >= first {
+                            out[(r - first, c - first)] = x;
+                        }
+                    }
+                }
+            }
+            SymbolicCholeskyRaw::Supernodal(s) => {
+                let lref = SupernodalLltRef::new(s, &self.l_values);
+                let (begin, end) = (s.supernode_begin(), s.supernode_end());
+                for sn in 0..s.n_supernodes() {
+                    let (s0, s1) = (begin[sn], end[sn]);
+                    if s1 <= first {
+                        continue;
+                    }
+                    let node = lref.supernode(sn);
+                    let val = node.val();
+                    let width = s1 - s0;
+                    for j in 0..width {
+                        let c = s0 + j;
+                        if c < first {
+                            continue;
+                        }
+                        for i in j..width {
+                            out[(s0 + i - first, c - first)] = val[(i, j)];
+                        }
+                        for (p, &r) in node.pattern().iter().enumerate() {
+                            if r >= first {
+                                out[(r - first, c - first)] = val[(width + p, j)];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// The linear system of one graph at one layout: pattern, symbolic analysis and numeric buffers.
+/// Build once per sparsity pattern and reuse across iterations (and across updates, while
+/// [`BlockPattern::same_structure`] holds).
+#[derive(Debug)]
+pub struct LinearSystem {
+    /// Sparsity and scatter slots.
+    pub pattern: BlockPattern,
+    /// Cached symbolic analysis and numeric factor.
+    pub cholesky: SparseCholesky,
+}
+
+impl LinearSystem {
+    /// Orders the variables touched by `factor_keys` with `method` (keys in `last` at the end,
+    /// in that order; only honoured by [`OrderingMethod::BlockAmd`] and `Natural`), builds the
+    /// pattern and runs the symbolic analysis.
+    pub fn new(
+        factor_keys: &[&[Key]],
+        values: &Values,
+        method: OrderingMethod,
+        last: &[Key],
+    ) -> Result<Self, EstimationError> {
+        let keys = graph_keys(factor_keys.iter().copied());
+        let (order, scalar) = match method {
+            OrderingMethod::BlockAmd => (
+                block_amd_order(&keys, factor_keys.iter().copied(), last)?,
+                ScalarOrdering::Identity,
+            ),
+            OrderingMethod::ScalarAmd => (keys, ScalarOrdering::Amd),
+            OrderingMethod::Natural => {
+                let mut order: Vec<Key> = keys.into_iter().filter(|k| !last.contains(k)).collect();
+                order.extend_from_slice(last);
+                (order, ScalarOrdering::Identity)
+            }
+        };
+        let layout = BlockLayout::new(&order, values)?;
+        let pattern = BlockPattern::new(layout, factor_keys.iter().copied())?;
+        let cholesky = SparseCholesky::analyze(&pattern, scalar)?;
+        Ok(LinearSystem { pattern, cholesky })
+    }
+
+    /// The layout (variable → columns).
+    pub fn layout(&self) -> &BlockLayout {
+        self.pattern.layout()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimation::Point2;
+    use nalgebra::DVector;
+
+    fn values(n: u64) -> Values {
+        let mut v = Values::new();
+        for i in 0..n {
+            v.insert(Key::pose(i), Point2::new(i as f64, 0.0));
+        }
+        v
+    }
+
+    fn lf(keys: &[Key], rows: usize, seed: u64) -> LinearFactor {
+        // Deterministic pseudo-random entries.
+        let mut s = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let mut next = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        LinearFactor {
+            keys: keys.to_vec(),
+            b: DVector::from_fn(rows, |_, _| next()),
+            jacobians: keys
+                .iter()
+                .map(|_| DMatrix::from_fn(rows, 2, |_, _| next()))
+                .collect(),
+        }
+    }
+
+    /// Dense `AᵀA` and `−Aᵀb` in the layout's column order.
+    fn dense(layout: &BlockLayout, factors: &[LinearFactor]) -> (DMatrix<f64>, DVector<f64>) {
+        let n = layout.dim();
+        let mut h = DMatrix::zeros(n, n);
+        let mut g = DVector::zeros(n);
+        for f in factors {
+            let mut a = DMatrix::zeros(f.b.len(), n);
+            for (k, j) in f.keys.iter().zip(&f.jacobians) {
+                let o = layout.offset(layout.block_of(*k).unwrap());
+                let mut view = a.view_mut((0, o), (j.nrows(), j.ncols()));
+                view += j;
+            }
+            h += a.transpose() * &a;
+            g -= a.transpose() * &f.b;
+        }
+        (h, g)
+    }
+
+    fn to_dense_lower(p: &BlockPattern, vals: &[f64]) -> DMatrix<f64> {
+        let n = p.dim();
+        let mut m = DMatrix::zeros(n, n);
+        for c in 0..n {
+            let range = p.col_ptr()[c]..p.col_ptr()[c + 1];
+            for (&r, &x) in p.row_idx()[range.clone()].iter().zip(&vals[range]) {
+                m[(r, c)] = x;
+                m[(c, r)] = x;
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn assembly_matches_dense_normal_equations_including_repeated_keys() {
+        let v = values(5);
+        let k: Vec<Key> = (0..5).map(Key::pose).collect();
+        let factors = vec![
+            lf(&[k[0]], 2, 1),
+            lf(&[k[0], k[1]], 3, 2),
+            lf(&[k[3], k[1]], 2, 3),
+            lf(&[k[4], k[2], k[0]], 4, 4),
+            lf(&[k[2], k[2]], 2, 5), // the same key twice
+            lf(&[k[3]], 2, 6),
+        ];
+        let keys: Vec<&[Key]> = factors.iter().map(|f| f.keys.as_slice()).collect();
+        for order in [vec![k[4], k[1], k[0], k[3], k[2]], k.clone()] {
+            let layout = BlockLayout::new(&order, &v).unwrap();
+            let pattern = BlockPattern::new(layout.clone(), keys.iter().copied()).unwrap();
+            let ne = NormalEquations::assemble(&pattern, &factors).unwrap();
+            let (h, g) = dense(&layout, &factors);
+            let hs = to_dense_lower(&pattern, &ne.h);
+            assert!((hs - &h).abs().max() < 1e-12);
+            assert!((DVector::from_vec(ne.rhs.clone()) - &g).abs().max() < 1e-12);
+            let b2: f64 = factors.iter().map(|f| f.b.norm_squared()).sum();
+            assert!((ne.b_squared - b2).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn cholesky_solves_like_dense_for_every_ordering_method() {
+        let v = values(6);
+        let k: Vec<Key> = (0..6).map(Key::pose).collect();
+        let mut factors = vec![lf(&[k[0]], 2, 10)];
+        for i in 0..5 {
+            factors.push(lf(&[k[i], k[i + 1]], 2, 20 + i as u64));
+        }
+        factors.push(lf(&[k[5], k[0]], 2, 40));
+        factors.push(lf(&[k[2], k[4]], 3, 41));
+        let keys: Vec<&[Key]> = factors.iter().map(|f| f.keys.as_slice()).collect();
+        for method in [
+            OrderingMethod::BlockAmd,
+            OrderingMethod::ScalarAmd,
+            OrderingMethod::Natural,
+        ] {
+            let mut sys = LinearSystem::new(&keys, &v, method, &[]).unwrap();
+            let ne = NormalEquations::assemble(&sys.pattern, &factors).unwrap();
+            sys.cholesky.factorize(&sys.pattern, &ne.h, None).unwrap();
+            let mut x = ne.rhs.clone();
+            sys.cholesky.solve_in_place(&mut x).unwrap();
+            let (h, g) = dense(sys.layout(), &factors);
+            let xd = h.clone().cholesky().unwrap().solve(&g);
+            assert!(
+                (DVector::from_vec(x.clone()) - &xd).abs().max() < 1e-9,
+                "{method:?}"
+            );
+            // The linearised chi2 at the solution equals Σ‖b‖² − gᵀH⁻¹g.
+            let lin = linearized_chi2(&sys.pattern, &factors, &x);
+            assert!((lin - (ne.b_squared - g.dot(&xd))).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn singular_system_names_the_unconstrained_variable() {
+        let v = values(3);
+        let k: Vec<Key> = (0..3).map(Key::pose).collect();
+        // x0 and x1 are fully constrained; x2 appears only in a factor with zero Jacobian.
+        let mut f2 = lf(&[k[2]], 2, 3);
+        f2.jacobians[0].fill(0.0);
+        let factors = vec![lf(&[k[0]], 2, 1), lf(&[k[0], k[1]], 2, 2), f2];
+        let keys: Vec<&[Key]> = factors.iter().map(|f| f.keys.as_slice()).collect();
+        for method in [
+            OrderingMethod::BlockAmd,
+            OrderingMethod::ScalarAmd,
+            OrderingMethod::Natural,
+        ] {
+            // Put x2 last so that it is the column that fails whatever AMD does with the rest.
+            let last = if method == OrderingMethod::ScalarAmd {
+                vec![]
+            } else {
+                vec![k[2]]
+            };
+            let mut sys = LinearSystem::new(&keys, &v, method, &last).unwrap();
+            let ne = NormalEquations::assemble(&sys.pattern, &factors).unwrap();
+            let err = sys
+                .cholesky
+                .factorize(&sys.pattern, &ne.h, None)
+                .unwrap_err();
+            assert_eq!(
+                err,
+                EstimationError::NotPositiveDefinite { near: Some(k[2]) },
+                "{method:?}"
+            );
+            let mut x = ne.rhs.clone();
+            assert!(sys.cholesky.solve_in_place(&mut x).is_err());
+        }
+    }
+
+    #[test]
+    fn block_amd_puts_requested_keys_last_and_is_deterministic() {
+        let k: Vec<Key> = (0..8).map(Key::pose).collect();
+        let fk: Vec<Vec<Key>> = (0..7)
+            .map(|i| vec![k[i], k[i + 1]])
+            .chain([vec![k[0], k[7]]])
+            .collect();
+        let a = block_amd_order(&k, fk.iter().map(|v| v.as_slice()), &[k[3], k[5]]).unwrap();
+        let b = block_amd_order(&k, fk.iter().map(|v| v.as_slice()), &[k[3], k[5]]).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(&a[6..], &[k[3], k[5]]);
+        let mut sorted = a.clone();
+        sorted.sort();
+        assert_eq!(sorted, k);
+    }
+
+    #[test]
+    fn layout_maps_scalar_columns_back_to_keys() {
+        let mut v = values(2);
+        v.insert(
+            Key::landmark(0),
+            crate::estimation::Point3::new(0.0, 0.0, 0.0),
+        );
+        let layout = BlockLayout::new(&[Key::landmark(0), Key::pose(1), Key::pose(0)], &v).unwrap();
+        assert_eq!(layout.dim(), 7);
+        let got: Vec<Key> = (0..7).map(|c| layout.key_at_scalar(c).unwrap()).collect();
+        assert_eq!(got[0..3], [Key::landmark(0); 3]);
+        assert_eq!(got[3..5], [Key::pose(1); 2]);
+        assert_eq!(got[5..7], [Key::pose(0); 2]);
+        assert_eq!(layout.key_at_scalar(7), None);
+        assert!(BlockLayout::new(&[Key::pose(0), Key::pose(0)], &v).is_err());
+        assert!(BlockLayout::new(&[Key::pose(9)], &v).is_err());
+    }
+}
