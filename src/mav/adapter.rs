@@ -15,9 +15,11 @@
 #![allow(deprecated)]
 
 use super::dialect::{
-    DialectMessage, LANDMARK_OBSERVATION_DATA, LandmarkObservationFrame, MISSION_ITEM_INT_DATA,
-    MavCmd, MavEstimatorType, MavFrame, MavMessage, MavMissionType, ODOMETRY_DATA,
+    DialectMessage, GPS_GLOBAL_ORIGIN_DATA, LANDMARK_OBSERVATION_DATA, LandmarkObservationFrame,
+    MISSION_ITEM_INT_DATA, MavCmd, MavEstimatorType, MavFrame, MavMessage, MavMissionType,
+    ODOMETRY_DATA, SET_GPS_GLOBAL_ORIGIN_DATA,
 };
+use super::mission::{MissionUploader, UploaderConfig};
 use nalgebra::{Matrix3, Matrix6, Rotation3, UnitQuaternion, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -125,8 +127,8 @@ pub struct OdometrySample {
     pub v_body_mps: Vector3<f64>,
     /// Angular velocity in the body frame (FLU, rad/s).
     pub omega_body_radps: Vector3<f64>,
-    /// Pose covariance, or `None` if unknown: position (x, y, z [m], ENU) then attitude error
-    /// as a small rotation about the world axes (east, north, up [rad]) — for a level vehicle
+    /// Pose covariance, or `None` if unknown: position (x, y, z (m), ENU) then attitude error
+    /// as a small rotation about the world axes (east, north, up (rad)) — for a level vehicle
     /// the last entry is yaw. Converted from MAVLink's NED (x, y, z, roll, pitch, yaw).
     pub pose_covariance: Option<Matrix6<f64>>,
     /// Increments whenever the estimator's frame jumps (loop closure, reset).
@@ -359,7 +361,7 @@ pub struct Detection {
     pub azimuth_rad: f64,
     /// Elevation atan2(z, hypot(x, y)) in [−π/2, π/2], positive up (rad).
     pub elevation_rad: f64,
-    /// Covariance of (range [m], azimuth [rad], elevation [rad]), `None` if unknown.
+    /// Covariance of (range (m), azimuth (rad), elevation (rad)), `None` if unknown.
     pub covariance: Option<Matrix3<f64>>,
     /// The landmark as a 3-D point in `frame` (m), if the front end gives one.
     pub p_frame_m: Option<Vector3<f64>>,
@@ -749,6 +751,65 @@ pub fn mission_items(
         items.push(waypoint_to_mission_item(wp, i as u16 + 1, origin)?);
     }
     Ok(items)
+}
+
+/// An uploader for a mission flying `waypoints` (home placeholder first, see [`mission_items`]).
+pub fn waypoint_uploader(
+    config: UploaderConfig,
+    waypoints: &[Waypoint],
+    origin: &GeodeticOrigin,
+) -> Result<MissionUploader, AdapterError> {
+    let items = mission_items(waypoints, origin)?;
+    let n = items.len();
+    MissionUploader::new(config, MavMissionType::MAV_MISSION_TYPE_MISSION, items).map_err(|_| {
+        AdapterError::OutOfRange {
+            field: "waypoints.len()",
+            value: n as f64,
+            min: 0.0,
+            max: f64::from(u16::MAX - 1),
+        }
+    })
+}
+
+/// The origin a SET_GPS_GLOBAL_ORIGIN sets (degE7, mm AMSL), validated.
+pub fn origin_from_set_gps_global_origin(
+    m: &SET_GPS_GLOBAL_ORIGIN_DATA,
+) -> Result<GeodeticOrigin, AdapterError> {
+    GeodeticOrigin::from_deg_e7(m.latitude, m.longitude, m.altitude)
+}
+
+/// The origin a GPS_GLOBAL_ORIGIN reports.
+pub fn origin_from_gps_global_origin(
+    m: &GPS_GLOBAL_ORIGIN_DATA,
+) -> Result<GeodeticOrigin, AdapterError> {
+    GeodeticOrigin::from_deg_e7(m.latitude, m.longitude, m.altitude)
+}
+
+/// GPS_GLOBAL_ORIGIN announcing `origin` (the vehicle's answer to SET_GPS_GLOBAL_ORIGIN).
+pub fn gps_global_origin_message(origin: &GeodeticOrigin, time_usec: u64) -> DialectMessage {
+    MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+        latitude: (origin.lat_deg * 1e7).round() as i32,
+        longitude: (origin.lon_deg * 1e7).round() as i32,
+        altitude: (origin.alt_amsl_m * 1e3).round() as i32,
+        time_usec,
+    })
+    .into()
+}
+
+/// SET_GPS_GLOBAL_ORIGIN for `target_system` (what a companion sends before the first mission).
+pub fn set_gps_global_origin_message(
+    origin: &GeodeticOrigin,
+    target_system: u8,
+    time_usec: u64,
+) -> DialectMessage {
+    MavMessage::SET_GPS_GLOBAL_ORIGIN(SET_GPS_GLOBAL_ORIGIN_DATA {
+        latitude: (origin.lat_deg * 1e7).round() as i32,
+        longitude: (origin.lon_deg * 1e7).round() as i32,
+        altitude: (origin.alt_amsl_m * 1e3).round() as i32,
+        target_system,
+        time_usec,
+    })
+    .into()
 }
 
 #[cfg(test)]

@@ -460,3 +460,57 @@ fn waypoints_become_global_relative_alt_items_and_back() {
             .contains("Waypoint.hold_s = -1")
     );
 }
+
+#[test]
+fn origin_messages_round_trip_in_integer_units() {
+    let o = zurich();
+    let set = set_gps_global_origin_message(&o, 1, 5);
+    let Some(MavMessage::SET_GPS_GLOBAL_ORIGIN(m)) = set.as_standard() else {
+        panic!("{set:?}")
+    };
+    assert_eq!(
+        (m.latitude, m.longitude, m.altitude, m.target_system),
+        (473_977_420, 85_455_940, 488_000, 1)
+    );
+    assert_eq!(origin_from_set_gps_global_origin(m).unwrap(), o);
+    let ans = gps_global_origin_message(&o, 5);
+    let Some(MavMessage::GPS_GLOBAL_ORIGIN(g)) = ans.as_standard() else {
+        panic!("{ans:?}")
+    };
+    assert_eq!(origin_from_gps_global_origin(g).unwrap(), o);
+    let mut bad = m.clone();
+    bad.latitude = 950_000_000;
+    assert!(
+        origin_from_set_gps_global_origin(&bad)
+            .unwrap_err()
+            .to_string()
+            .contains("lat_deg = 95")
+    );
+}
+
+#[test]
+fn waypoint_uploader_sends_home_plus_waypoints() {
+    use crate::mav::mission::{MissionServer, MissionServerConfig, Sender, UploadResult};
+    let o = zurich();
+    let wps = [
+        Waypoint::at(Vector3::new(10.0, 0.0, 5.0)),
+        Waypoint::at(Vector3::new(10.0, 10.0, 5.0)),
+    ];
+    let mut up = waypoint_uploader(UploaderConfig::default(), &wps, &o).unwrap();
+    let mut server = MissionServer::new(MissionServerConfig::default());
+    let mut to_vehicle = up.start(0.0);
+    for _ in 0..10 {
+        let mut to_gcs = Vec::new();
+        for m in to_vehicle.drain(..) {
+            to_gcs.extend(server.on_message(Sender::new(255, 190), &m, 0.0));
+        }
+        for m in to_gcs {
+            to_vehicle.extend(up.on_message(Sender::new(1, 1), &m, 0.0));
+        }
+    }
+    assert_eq!(up.result(), Some(&UploadResult::Success));
+    let plan = server.plan(MavMissionType::MAV_MISSION_TYPE_MISSION);
+    assert_eq!(plan.len(), 3);
+    let back = mission_item_to_waypoint(&plan[2], &o).unwrap();
+    assert_relative_eq!(back.p_world_m, wps[1].p_world_m, epsilon = 0.012);
+}

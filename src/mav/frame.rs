@@ -67,6 +67,45 @@ pub struct Frame {
     pub message: Result<DialectMessage, String>,
 }
 
+/// The command fields of a COMMAND_LONG or COMMAND_INT read straight from the payload, so a
+/// vehicle can NACK a command whose id the dialect does not know (such a payload does not decode).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RawCommand {
+    /// The MAV_CMD id.
+    pub command: u16,
+    /// Addressed system.
+    pub target_system: u8,
+    /// Addressed component.
+    pub target_component: u8,
+}
+
+/// Message id of COMMAND_INT.
+const COMMAND_INT_ID: u32 = 75;
+/// Message id of COMMAND_LONG.
+const COMMAND_LONG_ID: u32 = 76;
+
+impl Frame {
+    /// System and component id of the sender.
+    pub fn sender(&self) -> (u8, u8) {
+        (self.header.sysid, self.header.compid)
+    }
+
+    /// The command id and target of a COMMAND_LONG / COMMAND_INT frame, decoded or not.
+    /// Both put `command` at payload offset 28 and the target right after it.
+    pub fn raw_command(&self) -> Option<RawCommand> {
+        if !matches!(self.header.msg_id, COMMAND_INT_ID | COMMAND_LONG_ID) {
+            return None;
+        }
+        // MAVLink 2 trims trailing zeros: missing bytes are zero.
+        let byte = |i: usize| self.payload.get(i).copied().unwrap_or(0);
+        Some(RawCommand {
+            command: u16::from_le_bytes([byte(28), byte(29)]),
+            target_system: byte(30),
+            target_component: byte(31),
+        })
+    }
+}
+
 /// Why bytes were skipped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum SkipReason {
@@ -946,6 +985,112 @@ mod tests {
         assert_eq!(second.len(), 1);
     }
 
+    /// Frames written by pymavlink from mavlink/sightline.xml
+    /// (tests/data/mav/make_pymavlink_stream.py): an independent encoder of the same XML.
+    const PYMAVLINK_STREAM: &[u8] = include_bytes!("../../tests/data/mav/pymavlink_stream.bin");
+
+    #[test]
+    fn decodes_the_pymavlink_fixture() {
+        for chunk in [1, 7, PYMAVLINK_STREAM.len()] {
+            let mut dec = FrameDecoder::new();
+            let mut events = Vec::new();
+            for part in PYMAVLINK_STREAM.chunks(chunk) {
+                dec.push(part);
+                events.extend(dec.drain_events());
+            }
+            dec.finish();
+            events.extend(dec.drain_events());
+            assert_eq!(
+                events.len(),
+                20,
+                "chunk {chunk}: every byte belongs to a frame"
+            );
+            let frames = frames_of(&events);
+            assert!(frames.iter().all(|f| f.message.is_ok()), "chunk {chunk}");
+            let seqs: Vec<u8> = frames.iter().map(|f| f.header.seq).collect();
+            assert_eq!(seqs, (0..20).collect::<Vec<u8>>());
+            let obs: Vec<&LANDMARK_OBSERVATION_DATA> = frames
+                .iter()
+                .filter_map(|f| f.message.as_ref().unwrap().as_landmark_observation())
+                .collect();
+            assert_eq!(obs.len(), 5);
+            for (i, o) in obs.iter().enumerate() {
+                assert_eq!(o.time_usec, 1_000_000 + i as u64);
+                assert_eq!(o.track_id, 3_000_000_000 + i as u32);
+                assert_eq!((o.camera_id, o.quality), (1, 90));
+                assert_eq!(
+                    (o.range, o.azimuth, o.elevation),
+                    (12.5 + i as f32, 0.25, -0.125)
+                );
+                assert_eq!(o.covariance[..2], [0.04, 0.001]);
+                assert!(o.x.is_nan() && o.y.is_nan() && o.z.is_nan());
+            }
+            let odo: Vec<&ODOMETRY_DATA> = frames
+                .iter()
+                .filter_map(|f| match f.message.as_ref().unwrap().as_standard() {
+                    Some(MavMessage::ODOMETRY(o)) => Some(o),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(odo.len(), 5);
+            assert_eq!(
+                (odo[4].x, odo[4].reset_counter, odo[4].quality),
+                (5.0, 7, 75)
+            );
+            assert_eq!(
+                odo[0].estimator_type,
+                MavEstimatorType::MAV_ESTIMATOR_TYPE_VIO
+            );
+        }
+        // Re-encoding the decoded messages reproduces pymavlink's bytes exactly.
+        let mut dec = FrameDecoder::new();
+        let events = dec.decode_datagram(PYMAVLINK_STREAM);
+        let again: Vec<u8> = frames_of(&events)
+            .iter()
+            .flat_map(|f| {
+                encode_frame(
+                    f.header.version,
+                    f.header.seq,
+                    1,
+                    1,
+                    f.message.as_ref().unwrap(),
+                )
+                .unwrap()
+            })
+            .collect();
+        assert_eq!(again, PYMAVLINK_STREAM);
+    }
+
+    #[test]
+    fn raw_command_reads_command_int_and_ignores_other_messages() {
+        let cmd = MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+            command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+            target_system: 1,
+            target_component: 0,
+            ..Default::default()
+        });
+        let bytes = encode_frame(MavlinkVersion::V2, 0, 255, 190, &cmd.into()).unwrap();
+        let mut dec = FrameDecoder::new();
+        let events = dec.decode_datagram(&bytes);
+        let f = frames_of(&events)[0];
+        assert_eq!(
+            f.payload.len(),
+            31,
+            "trailing zeros trimmed: target_component is missing"
+        );
+        assert_eq!(
+            f.raw_command(),
+            Some(RawCommand {
+                command: 22,
+                target_system: 1,
+                target_component: 0
+            })
+        );
+        let hb = encode_frame(MavlinkVersion::V2, 0, 1, 1, &heartbeat(0)).unwrap();
+        let events = dec.decode_datagram(&hb);
+        assert_eq!(frames_of(&events)[0].raw_command(), None);
+    }
+
     #[test]
     fn undecodable_payload_keeps_the_raw_frame() {
         // COMMAND_LONG with a command id the dialect does not know: the CRC is fine, the payload
@@ -967,6 +1112,15 @@ mod tests {
         let f = frames_of(&events)[0];
         assert!(f.message.is_err());
         assert_eq!(u16::from_le_bytes([f.payload[28], f.payload[29]]), 31289);
+        assert_eq!(
+            f.raw_command(),
+            Some(RawCommand {
+                command: 31289,
+                target_system: 1,
+                target_component: 1
+            })
+        );
+        assert_eq!(f.sender(), (255, 190));
         assert_eq!(dec.stats().undecodable, 1);
     }
 }

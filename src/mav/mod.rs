@@ -19,9 +19,41 @@
 //! # Build cost, and why the dialect is split
 //! The standard messages are the mavlink crate's precompiled `dialect-ardupilotmega`; `build.rs`
 //! runs mavlink-bindgen only on the definitions `sightline.xml` adds (the includes stripped), so
-//! sightline itself compiles ~10 kB of generated code. [`dialect::DialectMessage`] joins the two
-//! generated enums and dispatches on the message id, so framing and transports see one dialect.
-//! Measured figures are in the report of the `mav` helper and repeated in [`dialect`].
+//! sightline itself compiles ~10 kB of generated code instead of the 2.1 MB that ardupilotmega
+//! generates. [`dialect::DialectMessage`] joins the two generated enums and dispatches on the
+//! message id, so framing and transports see one dialect. Measured (2 shared cores, loaded):
+//! generating the whole dialect into the crate costs minutes per clean build of the crate and
+//! tens of seconds per incremental one (see the `mav` helper's report for the figures); the
+//! split costs the mavlink dependency ~45 s once and sightline's incremental rebuild stays ~1.5 s.
+//!
+//! # Layers (bytes → frames → messages → typed values)
+//! - [`frame`]: [`frame::FrameDecoder`] (no I/O; any chunking; garbage, bad CRCs, truncation and
+//!   unknown ids skipped with a counted [`frame::SkipReason`]) and [`frame::FrameEncoder`]
+//!   (sequence numbers, sysid/compid). [`frame::Frame::raw_command`] reads a COMMAND_LONG/INT's
+//!   command id even when the payload does not decode, so unknown commands can be NACKed.
+//! - [`transport`]: [`transport::UdpLink`] (one socket, a peer table, `udpin:`/`udpout:`,
+//!   per-peer sequence numbers, non-blocking sends) and [`transport::memory_pair`].
+//! - [`mission`]: the mission protocol as pure state machines, [`mission::MissionServer`]
+//!   (vehicle) and [`mission::MissionUploader`] (ground/companion).
+//! - [`adapter`]: [`adapter::OdometrySample`], [`adapter::Detection`], [`adapter::Waypoint`] and
+//!   [`adapter::GeodeticOrigin`] in SI units and ENU/FLU, converted from/to MAVLink.
+//!
+//! # For the SITL
+//! ```text
+//! let mut link = UdpLink::open("udpout:127.0.0.1:14550".parse()?, 1, 1).await?;
+//! loop { select! {
+//!     inc = link.recv() => for frame in inc?.frames() {          // inc.peer: who sent it
+//!         let sender = Sender::new(frame.header.sysid, frame.header.compid);
+//!         match &frame.message { Ok(msg) => for reply in server.on_message(sender, msg, now_s) {
+//!             link.send_to(inc.peer, &reply)?; }, Err(_) => /* frame.raw_command() → NACK */ }
+//!     },
+//!     _ = tick.tick() => { for m in server.on_tick(now_s) { link.broadcast(&m)?; }
+//!         link.broadcast(&odometry_to_mavlink(&sample)?)?;
+//!         link.broadcast(&detection_to_mavlink(&detection)?)?; }
+//! }}
+//! ```
+//! Standard messages are `dialect::MavMessage::X(dialect::X_DATA { .. })`, converted with
+//! `.into()` into [`dialect::DialectMessage`]; ours is [`dialect::LANDMARK_OBSERVATION_DATA`].
 pub mod adapter;
 pub mod dialect;
 pub mod frame;
