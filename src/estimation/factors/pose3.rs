@@ -6,7 +6,7 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Matrix3x6, Vector3};
 use super::put_jacobian;
 use crate::estimation::error::EstimationError;
 use crate::estimation::factor::{NoiseModel, Residual};
-use crate::estimation::geometry::{Point3, Pose3, Unit3};
+use crate::estimation::geometry::{Group, Point3, Pose3, Unit3};
 use crate::estimation::key::Key;
 use crate::estimation::values::Values;
 
@@ -45,13 +45,16 @@ impl Residual for BetweenPose3 {
     ) -> Result<DVector<f64>, EstimationError> {
         let x1: &Pose3 = values.get(self.keys[0])?;
         let x2: &Pose3 = values.get(self.keys[1])?;
+        let Some(jac) = jacobians else {
+            // chi2 evaluations (many per LM iteration) skip the Jacobian algebra.
+            let e = Pose3::logmap(&self.measured.between(&x1.between(x2)));
+            return Ok(DVector::from_column_slice(e.as_slice()));
+        };
         let (h, h1, _) = x1.between_with_jacobians(x2);
         let (e, jinv) = self.measured.local_with_jacobian(&h);
-        if let Some(jac) = jacobians {
-            put_jacobian(jac, 0, &(jinv * h1));
-            put_jacobian(jac, 1, &jinv);
-            jac.truncate(2);
-        }
+        put_jacobian(jac, 0, &(jinv * h1));
+        put_jacobian(jac, 1, &jinv);
+        jac.truncate(2);
         Ok(DVector::from_column_slice(e.as_slice()))
     }
 }

@@ -13,8 +13,9 @@ use crate::estimation::values::{Values, VariableType};
 /// `r(x) = prior ⊖ x = Local(prior, x)` in `T`'s chart (GTSAM's `PriorFactor` error, which GTSAM
 /// writes as `−Local(x, prior)`: the same vector for every group chart used here).
 ///
-/// The Jacobian is the exact derivative of that chart expression. GTSAM uses the identity
-/// instead; the two agree where the prior is satisfied, which a gauge prior is at the optimum.
+/// The Jacobian is the exact derivative of that chart expression (`J_r⁻¹` of the error for the
+/// pose types, the identity for points and the UAV pose), as GTSAM 4.3 computes it (checked
+/// against the wheel's `PriorFactorPose2.linearize`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PriorFactor<T: VariableType + LocalJacobian> {
     keys: [Key; 1],

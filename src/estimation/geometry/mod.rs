@@ -1,7 +1,7 @@
 //! Variable types: Pose2, Point2, Pose3 (SE(3)), the UAV keyframe pose, Point3.
 //!
 //! Tangent orders (GTSAM's where GTSAM has the type, right perturbation `x ⊕ ξ = x · Exp(ξ)`):
-//! - `Pose2`: `[x, y, θ]`, GTSAM's default Pose2 chart (`x ⊕ ξ = x · Pose2(ξx, ξy, ξθ)`).
+//! - `Pose2`: `[x, y, θ]`, GTSAM 4.3's Pose2 chart, the exponential map.
 //! - `Pose3`: `[rx, ry, rz, tx, ty, tz]`, rotation first, true SE(3) Exp/Log.
 //! - `UavPose`: `[dx, dy, dz, dψ]`, position increment in the world frame, yaw added and wrapped;
 //!   roll and pitch are carried along unchanged (known from gravity).
