@@ -1,1 +1,33 @@
 //! Viewpoint-aware belief space planning (DESIGN §4). Pure.
+//!
+//! - [`Candidate`]: named waypoints or controls, parsed from TOML or JSON, expanded to look-ahead
+//!   steps by the motion model.
+//! - [`Belief`]: estimate, current keyframe, preserved LOS and a [`MarginalSource`].
+//! - [`Planner::plan`]: the γ pass per candidate (ideal / viewpoint / viewpoint-soft, with the
+//!   plan's own acquired LOS counted as preserved and optional new landmark instances), one joint
+//!   marginal recovery for the union of involved old variables, then the exact fast path per
+//!   candidate in parallel. [`Planner::plan_naive`] is the re-factorisation reference.
+
+pub mod candidate;
+pub mod error;
+mod fast;
+pub mod marginal;
+mod naive;
+pub mod params;
+pub mod planner;
+mod predict;
+pub mod report;
+pub mod synthetic;
+
+pub use candidate::{Candidate, Control, parse_candidates_json, parse_candidates_toml};
+pub use error::PlanError;
+pub use marginal::{
+    FactoredInformation, JointCovariance, Layout, MarginalSource, SparseInformation,
+};
+pub use params::{
+    CostWeights, Objective, ObservationNoise, OdometryNoise, PlannerParams, SoftParams,
+};
+pub use planner::{Belief, Planner};
+pub use report::{
+    CandidateReport, CostTerms, InstanceObservation, ObservationReport, PlanReport, StepReport,
+};

@@ -1,0 +1,202 @@
+//! The forward camera plus range sensor: mount, field of view and detection range.
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+use super::{PerceptionError, check};
+use crate::estimation::UavPose;
+
+/// Where the camera sits on the body (FLU): translation and the rotation body → camera, made of a
+/// yaw offset (about body z, positive left) then a downward tilt (about body y).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CameraMount {
+    /// Camera origin in the body frame, metres.
+    pub t_body_cam_m: [f64; 3],
+    /// Optical axis yaw relative to body x, radians (positive left).
+    pub yaw_rad: f64,
+    /// Optical axis tilt below the body's horizontal, radians (positive down).
+    pub tilt_down_rad: f64,
+}
+
+impl Default for CameraMount {
+    /// Forward-looking, at the body origin.
+    fn default() -> Self {
+        CameraMount {
+            t_body_cam_m: [0.0; 3],
+            yaw_rad: 0.0,
+            tilt_down_rad: 0.0,
+        }
+    }
+}
+
+impl CameraMount {
+    /// `R_body_cam` (camera axes x forward along the optical axis, y left, z up).
+    pub fn r_body_cam(&self) -> Rotation3<f64> {
+        Rotation3::from_axis_angle(&Vector3::z_axis(), self.yaw_rad)
+            * Rotation3::from_axis_angle(&Vector3::y_axis(), self.tilt_down_rad)
+    }
+
+    /// Camera origin in the body frame.
+    pub fn t_body_cam(&self) -> Vector3<f64> {
+        Vector3::from(self.t_body_cam_m)
+    }
+}
+
+/// A camera-frame measurement of a landmark: range, azimuth (positive left), elevation (positive up).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraMeasurement {
+    /// Distance from the camera, metres.
+    pub range_m: f64,
+    /// `atan2(y, x)` in the camera frame, radians.
+    pub azimuth_rad: f64,
+    /// `atan2(z, hypot(x, y))` in the camera frame, radians.
+    pub elevation_rad: f64,
+}
+
+/// The camera model used to decide conditions 1 and 2 of DESIGN §3 (in view, in range).
+/// Defaults (DESIGN §5): forward, ±45° horizontal, no vertical limit, 60 m.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Camera {
+    /// Half the horizontal field of view, degrees, in (0, 180].
+    pub half_fov_horizontal_deg: f64,
+    /// Half the vertical field of view, degrees, in (0, 90] (90 = no vertical limit).
+    pub half_fov_vertical_deg: f64,
+    /// Largest range at which a landmark is detected, metres.
+    pub max_range_m: f64,
+    /// Mounting on the body.
+    pub mount: CameraMount,
+}
+
+impl Default for Camera {
+    fn default() -> Self {
+        Camera {
+            half_fov_horizontal_deg: 45.0,
+            half_fov_vertical_deg: 90.0,
+            max_range_m: 60.0,
+            mount: CameraMount::default(),
+        }
+    }
+}
+
+impl Camera {
+    /// Checks every field; the error names the field and the value.
+    pub fn validate(&self) -> Result<(), PerceptionError> {
+        let h = self.half_fov_horizontal_deg;
+        check(
+            "camera.half_fov_horizontal_deg",
+            h,
+            h > 0.0 && h <= 180.0,
+            "must be in (0, 180]",
+        )?;
+        let v = self.half_fov_vertical_deg;
+        check(
+            "camera.half_fov_vertical_deg",
+            v,
+            v > 0.0 && v <= 90.0,
+            "must be in (0, 90]",
+        )?;
+        check(
+            "camera.max_range_m",
+            self.max_range_m,
+            self.max_range_m > 0.0,
+            "must be > 0",
+        )?;
+        for (i, t) in self.mount.t_body_cam_m.iter().enumerate() {
+            let f = [
+                "camera.mount.t_body_cam_m[0]",
+                "camera.mount.t_body_cam_m[1]",
+                "camera.mount.t_body_cam_m[2]",
+            ][i];
+            check(f, *t, true, "must be finite")?;
+        }
+        check(
+            "camera.mount.yaw_rad",
+            self.mount.yaw_rad,
+            true,
+            "must be finite",
+        )?;
+        check(
+            "camera.mount.tilt_down_rad",
+            self.mount.tilt_down_rad,
+            true,
+            "must be finite",
+        )
+    }
+
+    /// `R_world_cam` at `pose` and the camera origin in the world frame.
+    pub fn world_from_camera(&self, pose: &UavPose) -> (Matrix3<f64>, Vector3<f64>) {
+        let r_wb = pose.r_world_body();
+        let r_wc = (r_wb * self.mount.r_body_cam()).into_inner();
+        (r_wc, pose.p_world + r_wb * self.mount.t_body_cam())
+    }
+
+    /// The landmark at `l_world` in the camera frame at `pose`.
+    pub fn point_in_camera(&self, pose: &UavPose, l_world: &Vector3<f64>) -> Vector3<f64> {
+        let (r_wc, t_wc) = self.world_from_camera(pose);
+        r_wc.transpose() * (l_world - t_wc)
+    }
+
+    /// The (range, azimuth, elevation) of a camera-frame point.
+    pub fn measure(q_cam: &Vector3<f64>) -> CameraMeasurement {
+        CameraMeasurement {
+            range_m: q_cam.norm(),
+            azimuth_rad: q_cam.y.atan2(q_cam.x),
+            elevation_rad: q_cam.z.atan2(q_cam.x.hypot(q_cam.y)),
+        }
+    }
+
+    /// Whether a camera-frame measurement lies inside the field of view (both half-angles, edges
+    /// included). A point behind the camera has |azimuth| > 90° and fails any FOV below 180°.
+    pub fn in_view(&self, m: &CameraMeasurement) -> bool {
+        m.azimuth_rad.abs() <= self.half_fov_horizontal_deg.to_radians()
+            && m.elevation_rad.abs() <= self.half_fov_vertical_deg.to_radians()
+    }
+
+    /// Whether a measurement is within detection range (edge included).
+    pub fn in_range(&self, m: &CameraMeasurement) -> bool {
+        m.range_m <= self.max_range_m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mount_rotates_the_optical_axis() {
+        let cam = Camera {
+            mount: CameraMount {
+                yaw_rad: std::f64::consts::FRAC_PI_2,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let pose = UavPose::new(Vector3::zeros(), 0.0);
+        // Body-left is the camera's forward.
+        let q = cam.point_in_camera(&pose, &Vector3::new(0.0, 5.0, 0.0));
+        assert!((q - Vector3::new(5.0, 0.0, 0.0)).norm() < 1e-12);
+        let down = Camera {
+            mount: CameraMount {
+                tilt_down_rad: 0.3,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let q = down.point_in_camera(
+            &pose,
+            &Vector3::new(10.0 * 0.3f64.cos(), 0.0, -10.0 * 0.3f64.sin()),
+        );
+        assert!((q - Vector3::new(10.0, 0.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn validation_names_the_field() {
+        let bad = Camera {
+            max_range_m: -1.0,
+            ..Default::default()
+        };
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("camera.max_range_m") && e.contains("-1"), "{e}");
+    }
+}
