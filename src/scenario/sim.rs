@@ -12,7 +12,9 @@ use rand_chacha::rand_core::SeedableRng;
 use rand_distr::StandardNormal;
 
 use super::config::ScenarioConfig;
+use super::error::ScenarioError;
 use crate::estimation::{UavPose, wrap_angle};
+use crate::planning::Candidate;
 
 /// Relative motion between consecutive keyframes, measured in the frame of the earlier one.
 #[derive(Clone, Debug, PartialEq)]
@@ -161,6 +163,18 @@ impl Noise {
     }
 }
 
+/// Keyframes every `spacing_m` along straight lines through `waypoints`, heading along the path.
+fn expand(
+    name: &str,
+    start: &UavPose,
+    waypoints: &[Vector3<f64>],
+    spacing_m: f64,
+) -> Result<Vec<UavPose>, ScenarioError> {
+    let c = Candidate::from_waypoints(name, waypoints.iter().map(|w| [w.x, w.y, w.z]).collect());
+    c.expand(start, spacing_m)
+        .map_err(|e| ScenarioError::Planning(e.to_string()))
+}
+
 fn gauss(rng: &mut ChaCha8Rng) -> f64 {
     rng.sample::<f64, _>(StandardNormal)
 }
@@ -175,14 +189,26 @@ fn stream(seed: u64, stream: u64) -> ChaCha8Rng {
 
 impl Simulation {
     /// Reality along the SLAM leg, up to and including the planning point.
-    pub fn slam_leg(cfg: &ScenarioConfig, seed: u64) -> Self {
+    ///
+    /// Ground-truth keyframes come from the same motion model the planner expands candidates
+    /// with, so a predicted step and a real keyframe are the same place along the path.
+    pub fn slam_leg(cfg: &ScenarioConfig, seed: u64) -> Result<Self, ScenarioError> {
         let waypoints: Vec<Vector3<f64>> = cfg
             .slam_leg
             .waypoints
             .iter()
             .map(|w| cfg.at_altitude(*w))
             .collect();
-        let truth = super::truth::leg_keyframes(&waypoints, cfg.keyframe_spacing_m);
+        let first = waypoints[0];
+        let yaw = (waypoints[1].y - first.y).atan2(waypoints[1].x - first.x);
+        let start = UavPose::new(first, yaw);
+        let mut truth = vec![start];
+        truth.extend(expand(
+            "slam_leg",
+            &start,
+            &waypoints[1..],
+            cfg.keyframe_spacing_m,
+        )?);
         let mut sim = Simulation {
             truth: Vec::new(),
             odometry: Vec::new(),
@@ -192,26 +218,28 @@ impl Simulation {
         };
         let mut rng = stream(seed, 0);
         sim.advance(cfg, &truth, &mut rng);
-        sim
+        Ok(sim)
     }
 
     /// Reality continued from the end of `self` (the planning point) along candidate `index`.
-    pub fn continued(&self, cfg: &ScenarioConfig, seed: u64, index: usize) -> Self {
-        let start = self
+    pub fn continued(
+        &self,
+        cfg: &ScenarioConfig,
+        seed: u64,
+        index: usize,
+    ) -> Result<Self, ScenarioError> {
+        let start = *self
             .truth
             .last()
-            .map(|p| p.p_world)
-            .unwrap_or_else(|| cfg.planning_point());
-        let waypoints: Vec<Vector3<f64>> = cfg.candidates[index]
-            .waypoints
-            .iter()
-            .map(|w| cfg.at_altitude(*w))
-            .collect();
-        let truth = super::truth::keyframes_along(start, &waypoints, cfg.keyframe_spacing_m);
+            .ok_or_else(|| ScenarioError::Planning("empty SLAM leg".into()))?;
+        let c = &cfg.candidates[index];
+        let waypoints: Vec<Vector3<f64>> =
+            c.waypoints.iter().map(|w| cfg.at_altitude(*w)).collect();
+        let truth = expand(&c.name, &start, &waypoints, cfg.keyframe_spacing_m)?;
         let mut sim = self.clone();
         let mut rng = stream(seed, index as u64 + 1);
         sim.advance(cfg, &truth, &mut rng);
-        sim
+        Ok(sim)
     }
 
     /// Index of the last keyframe.
@@ -309,9 +337,9 @@ mod tests {
     #[test]
     fn measurements_are_exact_up_to_noise_and_seeded() {
         let cfg = one();
-        let a = Simulation::slam_leg(&cfg, 7);
-        let b = Simulation::slam_leg(&cfg, 7);
-        let c = Simulation::slam_leg(&cfg, 8);
+        let a = Simulation::slam_leg(&cfg, 7).unwrap();
+        let b = Simulation::slam_leg(&cfg, 7).unwrap();
+        let c = Simulation::slam_leg(&cfg, 8).unwrap();
         assert_eq!(a.detections, b.detections);
         assert_eq!(a.odometry, b.odometry);
         assert_ne!(a.odometry, c.odometry);
@@ -332,7 +360,7 @@ mod tests {
 
     #[test]
     fn the_slam_leg_maps_the_landmark_ahead_left_as_one_identity() {
-        let leg = Simulation::slam_leg(&one(), 1);
+        let leg = Simulation::slam_leg(&one(), 1).unwrap();
         assert_eq!(leg.identities.len(), 1);
         let first = &leg.detections[0];
         assert_eq!(
@@ -360,10 +388,10 @@ mod tests {
     #[test]
     fn reality_gives_t1_a_new_instance_and_t2_a_loop_closure() {
         let cfg = one();
-        let leg = Simulation::slam_leg(&cfg, 1);
+        let leg = Simulation::slam_leg(&cfg, 1).unwrap();
         let p = leg.last_keyframe();
-        let t1 = leg.continued(&cfg, 1, 0);
-        let t2 = leg.continued(&cfg, 1, 1);
+        let t1 = leg.continued(&cfg, 1, 0).unwrap();
+        let t2 = leg.continued(&cfg, 1, 1).unwrap();
         assert!(t1.reidentified_steps(p).is_empty());
         assert_eq!(
             t1.identities.len(),

@@ -127,7 +127,7 @@ pub struct Plot {
 }
 
 const MARGIN_LEFT: f64 = 78.0;
-const MARGIN_RIGHT: f64 = 250.0;
+const MARGIN_RIGHT: f64 = 330.0;
 const MARGIN_TOP: f64 = 64.0;
 const MARGIN_BOTTOM: f64 = 58.0;
 
@@ -208,7 +208,7 @@ impl Plot {
             y_label: y_label.into(),
             equal_aspect: false,
             y_from_zero: false,
-            width: 1000.0,
+            width: 1100.0,
             height: 640.0,
             lines: Vec::new(),
             ellipses: Vec::new(),
@@ -264,8 +264,10 @@ impl Plot {
         let h = self.height - MARGIN_TOP - MARGIN_BOTTOM;
         // Pad 4% and snap outward to the tick grid.
         let (px, py) = (0.04 * (x1 - x0), 0.04 * (y1 - y0));
-        x0 -= px;
-        x1 += px;
+        if self.equal_aspect {
+            x0 -= px;
+            x1 += px;
+        }
         if !(self.y_from_zero && y0 >= 0.0) {
             y0 -= py;
         }
@@ -319,14 +321,14 @@ impl Plot {
         let _ = writeln!(
             s,
             r#"<text x="{}" y="28" font-size="19" font-weight="bold" text-anchor="middle">{}</text>"#,
-            f.left + f.w / 2.0,
+            self.width / 2.0,
             escape(&self.title)
         );
         if let Some(sub) = &self.subtitle {
             let _ = writeln!(
                 s,
                 r##"<text x="{}" y="48" font-size="13" fill="#444" text-anchor="middle">{}</text>"##,
-                f.left + f.w / 2.0,
+                self.width / 2.0,
                 escape(sub)
             );
         }
