@@ -274,6 +274,10 @@ impl FrameDecoder {
         self.finish();
         let events = self.drain_events();
         self.at_eof = false;
+        // A datagram is self-contained: nothing of it is kept for the next one.
+        self.base += self.buf.len() as u64;
+        self.buf.clear();
+        self.pos = 0;
         events
     }
 

@@ -18,8 +18,9 @@
 
 use super::dialect::{
     DialectMessage, MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_DATA,
-    MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA, MavFrame, MavMessage,
-    MavMissionResult, MavMissionType, MissionState,
+    MISSION_ITEM_INT_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA,
+    MISSION_REQUEST_LIST_DATA, MavFrame, MavMessage, MavMissionResult, MavMissionType,
+    MissionState,
 };
 use mavlink::{MavlinkVersion, Message};
 
@@ -723,10 +724,11 @@ pub enum ProtocolViolation {
     },
 }
 
-/// Every way an upload can end.
+/// Every way an upload (or a download, [`MissionDownloader`]) can end.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum UploadResult {
-    /// The vehicle accepted the whole plan (MAV_MISSION_ACCEPTED after the last item).
+    /// The vehicle accepted the whole plan (MAV_MISSION_ACCEPTED after the last item), or a
+    /// download received every item.
     Success,
     /// No answer after all retries.
     Timeout,
@@ -1004,6 +1006,249 @@ impl MissionUploader {
             Some(msg) => self.send(msg, now_s),
             None => Vec::new(),
         }
+    }
+}
+
+/// Where a download stands.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum DownloadStep {
+    /// Not started.
+    Idle,
+    /// MISSION_REQUEST_LIST sent, waiting for MISSION_COUNT.
+    AwaitingCount,
+    /// Item `next` requested.
+    RequestingItems {
+        /// Seq of the item requested.
+        next: u16,
+        /// Items the vehicle announced.
+        count: u16,
+    },
+    /// Finished with a result.
+    Finished(UploadResult),
+}
+
+/// Ground/companion-side mission download (REQUEST_LIST → COUNT → REQUEST_INT/ITEM_INT per
+/// item → ACK), with the same timeout and retries as the uploader.
+#[derive(Clone, Debug)]
+pub struct MissionDownloader {
+    config: UploaderConfig,
+    mission_type: MavMissionType,
+    step: DownloadStep,
+    items: Vec<MISSION_ITEM_INT_DATA>,
+    opaque_id: u32,
+    retries_left: u32,
+    last_sent_s: f64,
+    last_sent: Option<DialectMessage>,
+}
+
+impl MissionDownloader {
+    /// A download of the vehicle's `mission_type` plan.
+    pub fn new(config: UploaderConfig, mission_type: MavMissionType) -> Self {
+        let retries_left = config.retries;
+        Self {
+            config,
+            mission_type,
+            step: DownloadStep::Idle,
+            items: Vec::new(),
+            opaque_id: 0,
+            retries_left,
+            last_sent_s: 0.0,
+            last_sent: None,
+        }
+    }
+
+    /// Where the download stands.
+    pub fn step(&self) -> &DownloadStep {
+        &self.step
+    }
+
+    /// The result once finished.
+    pub fn result(&self) -> Option<&UploadResult> {
+        match &self.step {
+            DownloadStep::Finished(r) => Some(r),
+            _ => None,
+        }
+    }
+
+    /// The items received (all of them once the result is `Success`).
+    pub fn items(&self) -> &[MISSION_ITEM_INT_DATA] {
+        &self.items
+    }
+
+    /// The plan's opaque id as the vehicle announced it in MISSION_COUNT (0 = none).
+    pub fn opaque_id(&self) -> u32 {
+        self.opaque_id
+    }
+
+    fn send(&mut self, msg: DialectMessage, now_s: f64) -> Vec<DialectMessage> {
+        self.last_sent = Some(msg.clone());
+        self.last_sent_s = now_s;
+        self.retries_left = self.config.retries;
+        vec![msg]
+    }
+
+    fn ack(&self, result: MavMissionResult) -> DialectMessage {
+        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: self.config.target.sysid,
+            target_component: self.config.target.compid,
+            mavtype: result,
+            mission_type: self.mission_type,
+            opaque_id: self.opaque_id,
+        })
+        .into()
+    }
+
+    fn request(&self, seq: u16) -> DialectMessage {
+        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq,
+            target_system: self.config.target.sysid,
+            target_component: self.config.target.compid,
+            mission_type: self.mission_type,
+        })
+        .into()
+    }
+
+    fn finish(&mut self, result: UploadResult) {
+        self.step = DownloadStep::Finished(result);
+        self.last_sent = None;
+    }
+
+    /// Starts the download: returns the MISSION_REQUEST_LIST to send.
+    pub fn start(&mut self, now_s: f64) -> Vec<DialectMessage> {
+        if self.step != DownloadStep::Idle {
+            return Vec::new();
+        }
+        self.step = DownloadStep::AwaitingCount;
+        let list = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+            target_system: self.config.target.sysid,
+            target_component: self.config.target.compid,
+            mission_type: self.mission_type,
+        });
+        self.send(list.into(), now_s)
+    }
+
+    /// Abandons the download; returns the MISSION_ACK telling the vehicle.
+    pub fn cancel(&mut self) -> Vec<DialectMessage> {
+        let was_running = matches!(
+            self.step,
+            DownloadStep::AwaitingCount | DownloadStep::RequestingItems { .. }
+        );
+        if matches!(self.step, DownloadStep::Finished(_)) {
+            return Vec::new();
+        }
+        self.finish(UploadResult::Cancelled);
+        if was_running {
+            vec![self.ack(MavMissionResult::MAV_MISSION_OPERATION_CANCELLED)]
+        } else {
+            Vec::new()
+        }
+    }
+
+    fn for_us(&self, target_system: u8, target_component: u8) -> bool {
+        (target_system == self.config.own.sysid || target_system == 0)
+            && (target_component == self.config.own.compid || target_component == 0)
+    }
+
+    /// Handles one received message; returns what to send.
+    pub fn on_message(
+        &mut self,
+        sender: Sender,
+        msg: &DialectMessage,
+        now_s: f64,
+    ) -> Vec<DialectMessage> {
+        let running = matches!(
+            self.step,
+            DownloadStep::AwaitingCount | DownloadStep::RequestingItems { .. }
+        );
+        let from_target = sender.sysid == self.config.target.sysid
+            && (self.config.target.compid == 0 || sender.compid == self.config.target.compid);
+        let Some(msg) = msg.as_standard() else {
+            return Vec::new();
+        };
+        if !running || !from_target {
+            return Vec::new();
+        }
+        let item = match msg {
+            MavMessage::MISSION_COUNT(m)
+                if self.for_us(m.target_system, m.target_component)
+                    && m.mission_type == self.mission_type
+                    && self.step == DownloadStep::AwaitingCount =>
+            {
+                self.opaque_id = m.opaque_id;
+                if m.count == 0 {
+                    self.finish(UploadResult::Success);
+                    return vec![self.ack(MavMissionResult::MAV_MISSION_ACCEPTED)];
+                }
+                self.step = DownloadStep::RequestingItems {
+                    next: 0,
+                    count: m.count,
+                };
+                let req = self.request(0);
+                return self.send(req, now_s);
+            }
+            MavMessage::MISSION_ITEM_INT(m) if self.for_us(m.target_system, m.target_component) => {
+                Ok(m.clone())
+            }
+            MavMessage::MISSION_ITEM(m) if self.for_us(m.target_system, m.target_component) => {
+                item_from_float(m)
+            }
+            MavMessage::MISSION_ACK(m)
+                if self.for_us(m.target_system, m.target_component)
+                    && m.mission_type == self.mission_type
+                    && m.mavtype != MavMissionResult::MAV_MISSION_ACCEPTED =>
+            {
+                self.finish(UploadResult::from_ack(m.mavtype));
+                return Vec::new();
+            }
+            _ => return Vec::new(),
+        };
+        let DownloadStep::RequestingItems { next, count } = self.step else {
+            return Vec::new();
+        };
+        let Ok(mut item) = item else {
+            // A float item we cannot convert: ask again.
+            let req = self.request(next);
+            return self.send(req, now_s);
+        };
+        if item.seq != next || item.mission_type != self.mission_type {
+            // Stale duplicate or another plan type: the retry timer handles losses.
+            return Vec::new();
+        }
+        item.target_system = 0;
+        item.target_component = 0;
+        self.items.push(item);
+        if next + 1 == count {
+            self.finish(UploadResult::Success);
+            return vec![self.ack(MavMissionResult::MAV_MISSION_ACCEPTED)];
+        }
+        self.step = DownloadStep::RequestingItems {
+            next: next + 1,
+            count,
+        };
+        let req = self.request(next + 1);
+        self.send(req, now_s)
+    }
+
+    /// Re-sends the last request after a timeout, or gives up; returns what to send.
+    pub fn on_tick(&mut self, now_s: f64) -> Vec<DialectMessage> {
+        if !matches!(
+            self.step,
+            DownloadStep::AwaitingCount | DownloadStep::RequestingItems { .. }
+        ) || now_s - self.last_sent_s < self.config.timeout_s
+        {
+            return Vec::new();
+        }
+        if self.retries_left == 0 {
+            self.finish(UploadResult::Timeout);
+            return Vec::new();
+        }
+        let left = self.retries_left - 1;
+        let out = match self.last_sent.clone() {
+            Some(msg) => self.send(msg, now_s),
+            None => Vec::new(),
+        };
+        self.retries_left = left;
+        out
     }
 }
 

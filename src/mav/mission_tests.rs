@@ -851,3 +851,115 @@ fn upload_times_out_when_everything_is_lost() {
             .is_empty()
     );
 }
+
+// ---- the downloader ----
+
+/// Runs a download against `server` through lossy pipes; returns it when finished.
+fn run_download(server: &mut MissionServer, drop_every: Option<usize>) -> (MissionDownloader, f64) {
+    let mut down = MissionDownloader::new(
+        UploaderConfig::default(),
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+    );
+    let mut to_vehicle = LossyPipe::new(GCS, drop_every);
+    let mut to_gcs = LossyPipe::new(VEHICLE, drop_every);
+    let mut tick = 0u32;
+    let mut now = 0.0;
+    to_vehicle.send(now, down.start(now));
+    while down.result().is_none() && now < 120.0 {
+        tick += 1;
+        now = f64::from(tick) * 0.01;
+        for (from, msg) in to_vehicle.deliver(now) {
+            let out = server.on_message(from, &msg, now);
+            to_gcs.send(now, out);
+        }
+        for (from, msg) in to_gcs.deliver(now) {
+            let out = down.on_message(from, &msg, now);
+            to_vehicle.send(now, out);
+        }
+        let out = down.on_tick(now);
+        to_vehicle.send(now, out);
+    }
+    (down, now)
+}
+
+#[test]
+fn download_returns_what_was_uploaded_even_through_loss() {
+    for drop_every in [None, Some(2), Some(3), Some(5)] {
+        let mut server = MissionServer::new(MissionServerConfig::default());
+        let items = plan(6);
+        upload_by_hand(
+            &mut server,
+            &items,
+            MavMissionType::MAV_MISSION_TYPE_MISSION,
+        );
+        let (down, secs) = run_download(&mut server, drop_every);
+        assert_eq!(
+            down.result(),
+            Some(&UploadResult::Success),
+            "{drop_every:?} after {secs} s"
+        );
+        assert_eq!(
+            down.opaque_id(),
+            server.opaque_id(MavMissionType::MAV_MISSION_TYPE_MISSION)
+        );
+        let got = down.items();
+        assert_eq!(got.len(), items.len());
+        // The download marks the current item; otherwise the items are the stored ones.
+        assert_eq!(
+            got.iter().map(|i| i.current).collect::<Vec<_>>(),
+            [1, 0, 0, 0, 0, 0, 0]
+        );
+        for (a, b) in got
+            .iter()
+            .zip(server.plan(MavMissionType::MAV_MISSION_TYPE_MISSION))
+        {
+            assert_eq!(
+                MISSION_ITEM_INT_DATA {
+                    current: 0,
+                    ..a.clone()
+                },
+                *b,
+                "{drop_every:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn download_of_an_empty_plan_and_timeouts() {
+    let mut server = MissionServer::new(MissionServerConfig::default());
+    let (down, _) = run_download(&mut server, None);
+    assert_eq!(down.result(), Some(&UploadResult::Success));
+    assert!(down.items().is_empty());
+    let (down, secs) = run_download(&mut server, Some(1));
+    assert_eq!(down.result(), Some(&UploadResult::Timeout));
+    assert!((9.0..9.07).contains(&secs), "{secs}");
+    // Hand-written: stale items are ignored, a vehicle error ends the download.
+    let mut down = MissionDownloader::new(
+        UploaderConfig::default(),
+        MavMissionType::MAV_MISSION_TYPE_MISSION,
+    );
+    down.start(0.0);
+    let c = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 2,
+        target_system: 255,
+        target_component: 190,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        opaque_id: 77,
+    });
+    let out = down.on_message(VEHICLE, &c.into(), 0.1);
+    assert_eq!(requested_seq(&out), Some((0, true)));
+    let mut stale = wp(1, 1, 1, 1.0);
+    stale.mission_type = MavMissionType::MAV_MISSION_TYPE_MISSION;
+    assert!(
+        down.on_message(VEHICLE, &MavMessage::MISSION_ITEM_INT(stale).into(), 0.2)
+            .is_empty()
+    );
+    down.on_message(
+        VEHICLE,
+        &vehicle_ack(MavMissionResult::MAV_MISSION_INVALID_SEQUENCE),
+        0.3,
+    );
+    assert_eq!(down.result(), Some(&UploadResult::InvalidSequence));
+    assert_eq!(down.opaque_id(), 77);
+}

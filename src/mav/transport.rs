@@ -348,6 +348,50 @@ impl UdpLink {
     }
 }
 
+/// What the SITL and the daemon need from a link, so their wiring runs the same over UDP and
+/// over an in-memory pair.
+pub trait Link {
+    /// Waits for the next datagram. Cancel-safe.
+    fn recv(
+        &mut self,
+    ) -> impl std::future::Future<Output = Result<Incoming, TransportError>> + Send;
+    /// Sends to one peer; `Ok(false)` when the frame was dropped (UDP buffer full).
+    fn send_to(&mut self, peer: PeerId, msg: &DialectMessage) -> Result<bool, TransportError>;
+    /// Sends to every known peer; returns how many it went to.
+    fn broadcast(&mut self, msg: &DialectMessage) -> Result<usize, TransportError>;
+}
+
+impl Link for UdpLink {
+    fn recv(
+        &mut self,
+    ) -> impl std::future::Future<Output = Result<Incoming, TransportError>> + Send {
+        UdpLink::recv(self)
+    }
+    fn send_to(&mut self, peer: PeerId, msg: &DialectMessage) -> Result<bool, TransportError> {
+        UdpLink::send_to(self, peer, msg)
+    }
+    fn broadcast(&mut self, msg: &DialectMessage) -> Result<usize, TransportError> {
+        UdpLink::broadcast(self, msg)
+    }
+}
+
+impl Link for MemoryLink {
+    fn recv(
+        &mut self,
+    ) -> impl std::future::Future<Output = Result<Incoming, TransportError>> + Send {
+        MemoryLink::recv(self)
+    }
+    fn send_to(&mut self, peer: PeerId, msg: &DialectMessage) -> Result<bool, TransportError> {
+        match peer {
+            PeerId::Memory => self.send(msg).map(|()| true),
+            PeerId::Udp(_) => Ok(false),
+        }
+    }
+    fn broadcast(&mut self, msg: &DialectMessage) -> Result<usize, TransportError> {
+        self.send(msg).map(|()| 1)
+    }
+}
+
 /// One end of an in-memory link: datagrams of framed bytes over unbounded channels, so the
 /// framing is exercised as on UDP. Usable without a runtime (`send`, `try_recv`) and with one.
 #[derive(Debug)]
@@ -521,6 +565,42 @@ mod tests {
         assert_eq!(inc.frames().count(), 0);
         assert_eq!(vehicle.stats().decode.truncated, 1);
         assert_eq!(vehicle.stats().decode.frames, 2);
+    }
+
+    /// Answers every heartbeat with a heartbeat one mode higher, over any link.
+    async fn echo_once<L: Link>(link: &mut L) -> Result<usize, TransportError> {
+        let inc = link.recv().await?;
+        let peer = inc.peer;
+        let mut n = 0;
+        for f in inc.frames() {
+            if let Ok(DialectMessage::Standard(MavMessage::HEARTBEAT(h))) = f.message {
+                link.send_to(peer, &heartbeat(h.custom_mode + 1))?;
+                n += 1;
+            }
+        }
+        Ok(n)
+    }
+
+    #[tokio::test]
+    async fn the_same_wiring_runs_over_memory_and_udp() {
+        let (mut vehicle, mut gcs) = memory_pair((1, 1), (255, 190));
+        gcs.send(&heartbeat(4)).unwrap();
+        assert_eq!(echo_once(&mut vehicle).await.unwrap(), 1);
+        let reply: Vec<Frame> = gcs.recv().await.unwrap().frames().collect();
+        assert_eq!(reply[0].message.as_ref().unwrap(), &heartbeat(5));
+
+        let mut vehicle = UdpLink::open("udpin:127.0.0.1:0".parse().unwrap(), 1, 1)
+            .await
+            .unwrap();
+        let addr = vehicle.local_addr().unwrap();
+        let mut gcs = UdpLink::open(Endpoint::UdpOut(addr), 255, 190)
+            .await
+            .unwrap();
+        assert_eq!(Link::broadcast(&mut gcs, &heartbeat(7)).unwrap(), 1);
+        assert_eq!(echo_once(&mut vehicle).await.unwrap(), 1);
+        let reply: Vec<Frame> = gcs.recv().await.unwrap().frames().collect();
+        assert_eq!(reply[0].message.as_ref().unwrap(), &heartbeat(8));
+        assert_eq!(reply[0].header.sysid, 1);
     }
 
     #[tokio::test]
