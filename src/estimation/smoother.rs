@@ -1,1 +1,0 @@
-//! The online smoother: `Smoother::update`, warm-started, staying at the batch optimum.

@@ -1,0 +1,106 @@
+//! The online benchmark of issue #2: the synthetic landmark sequence fed step by step through
+//! [`Smoother::update`], timed by a clock the caller injects (the core reads no clock).
+
+use super::{Smoother, SmootherParams};
+use crate::estimation::error::EstimationError;
+use crate::estimation::synthetic::{OnlineSequence, SyntheticParams};
+
+/// Updates per statistics window: "at N keyframes" means the `WINDOW` updates ending with
+/// keyframe N.
+pub const WINDOW: usize = 200;
+
+/// Per-step results of an online run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OnlineRun {
+    /// Wall time of each `update`, seconds, as measured by the injected clock.
+    pub step_s: Vec<f64>,
+    /// chi2 after each update.
+    pub chi2: Vec<f64>,
+    /// Gauss-Newton iterations of each update.
+    pub iterations: Vec<usize>,
+    /// Variables re-eliminated in each update (summed over its iterations).
+    pub reeliminated: Vec<usize>,
+    /// Number of variables at the end.
+    pub variables: usize,
+    /// Number of factors at the end.
+    pub factors: usize,
+}
+
+/// Median and 99th percentile of the step times, milliseconds, over one window.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WindowStats {
+    /// Keyframe count at the end of the window.
+    pub keyframes: usize,
+    /// Median update time, ms.
+    pub median_ms: f64,
+    /// 99th-percentile update time, ms (linear interpolation between order statistics).
+    pub p99_ms: f64,
+    /// Largest update time, ms.
+    pub max_ms: f64,
+}
+
+/// Percentile `q ∈ [0, 1]` of `v` (sorted copy, linear interpolation).
+pub fn percentile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let pos = q.clamp(0.0, 1.0) * (s.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    s[lo] + (s[hi] - s[lo]) * (pos - lo as f64)
+}
+
+impl OnlineRun {
+    /// Statistics over the [`WINDOW`] updates ending with keyframe `keyframes` (fewer if the run
+    /// is shorter); `None` if the run has not reached `keyframes`.
+    pub fn window(&self, keyframes: usize) -> Option<WindowStats> {
+        if keyframes == 0 || keyframes > self.step_s.len() {
+            return None;
+        }
+        let ms: Vec<f64> = self.step_s[keyframes.saturating_sub(WINDOW)..keyframes]
+            .iter()
+            .map(|s| s * 1e3)
+            .collect();
+        Some(WindowStats {
+            keyframes,
+            median_ms: percentile(&ms, 0.5),
+            p99_ms: percentile(&ms, 0.99),
+            max_ms: ms.iter().copied().fold(0.0, f64::max),
+        })
+    }
+}
+
+/// Generates the sequence of `params` and feeds it through a smoother, initialising each new
+/// pose from the current estimate and the odometry (as an online system does). `clock` returns
+/// seconds from any fixed origin; it is read just before and just after each `update`.
+pub fn run_online(
+    params: &SyntheticParams,
+    smoother_params: SmootherParams,
+    clock: &mut dyn FnMut() -> f64,
+) -> Result<OnlineRun, EstimationError> {
+    let seq = OnlineSequence::generate(params)?;
+    let mut smoother = Smoother::new(smoother_params);
+    let mut run = OnlineRun {
+        step_s: Vec::with_capacity(seq.steps.len()),
+        chi2: Vec::with_capacity(seq.steps.len()),
+        iterations: Vec::with_capacity(seq.steps.len()),
+        reeliminated: Vec::with_capacity(seq.steps.len()),
+        variables: 0,
+        factors: 0,
+    };
+    for step in &seq.steps {
+        let init = step.initial_values_from(smoother.estimate(), &seq.camera);
+        let factors = step.factors();
+        let t0 = clock();
+        let report = smoother.update(factors, init)?;
+        let t1 = clock();
+        run.step_s.push(t1 - t0);
+        run.chi2.push(report.chi2_after);
+        run.iterations.push(report.iterations);
+        run.reeliminated.push(report.reeliminated_variables);
+        run.variables = report.variables;
+        run.factors = report.factors;
+    }
+    Ok(run)
+}

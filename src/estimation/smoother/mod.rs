@@ -1,0 +1,227 @@
+//! The online smoother: `Smoother::update`, warm-started, staying at the batch optimum.
+//!
+//! Every update adds factors and values, then runs Gauss-Newton on the whole graph until the step
+//! is below tolerance, so after every update the estimate is the batch optimum of the graph so far
+//! (not an approximation of it, as iSAM2 with its defaults is). What differs between the engines is
+//! how much of the linear system each iteration rebuilds:
+//! - [`Engine::Refactor`]: relinearise every factor and refactorise the whole system with faer's
+//!   sparse Cholesky each iteration (the symbolic analysis is reused while the pattern holds).
+//!   Simple and exact; linear in the graph per update. The reference the fast engine is tested
+//!   against.
+//!
+//! A failed update (singular system, bad input) returns the error and leaves the smoother exactly
+//! as it was before the call.
+
+pub mod bench;
+mod refactor;
+
+use std::collections::BTreeMap;
+
+use nalgebra::DMatrix;
+
+use super::error::EstimationError;
+use super::factor::Factor;
+use super::key::Key;
+use super::values::Values;
+
+/// Which linear-algebra engine the smoother runs (see the module documentation).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Engine {
+    /// Relinearise and refactorise everything each Gauss-Newton iteration (faer sparse Cholesky).
+    Refactor,
+}
+
+/// Smoother parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SmootherParams {
+    /// Gauss-Newton iterations per update, at most.
+    pub max_iterations: usize,
+    /// Converged when the largest tangent-space step component is below this.
+    pub step_tolerance: f64,
+    /// Converged when chi2 decreases by less than this fraction in an iteration.
+    pub relative_chi2_tolerance: f64,
+    /// The linear-algebra engine.
+    pub engine: Engine,
+}
+
+impl Default for SmootherParams {
+    fn default() -> Self {
+        SmootherParams {
+            max_iterations: 30,
+            step_tolerance: 1e-6,
+            relative_chi2_tolerance: 1e-12,
+            engine: Engine::Refactor,
+        }
+    }
+}
+
+/// What one `update` did. The smoother reads no clock: the caller times `update`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UpdateReport {
+    /// Gauss-Newton iterations run.
+    pub iterations: usize,
+    /// chi2 of the whole graph (new factors included) at the warm start, before iterating.
+    pub chi2_before: f64,
+    /// chi2 after the update.
+    pub chi2_after: f64,
+    /// Variables in the smoother after the update.
+    pub variables: usize,
+    /// Factors in the smoother after the update.
+    pub factors: usize,
+    /// Factor linearisations computed, summed over iterations.
+    pub relinearized_factors: usize,
+    /// Variables whose elimination was recomputed, summed over iterations.
+    pub reeliminated_variables: usize,
+}
+
+/// Position of each variable in the stacked tangent vector.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Layout {
+    /// Key → (offset, dim), in key order.
+    pub slots: BTreeMap<Key, (usize, usize)>,
+    /// Total dimension.
+    pub dim: usize,
+}
+
+impl Layout {
+    pub(crate) fn of(values: &Values) -> Self {
+        let mut slots = BTreeMap::new();
+        let mut dim = 0;
+        for (k, v) in values.iter() {
+            slots.insert(k, (dim, v.dim()));
+            dim += v.dim();
+        }
+        Layout { slots, dim }
+    }
+
+    /// The key whose slot holds scalar index `i`.
+    pub(crate) fn key_at(&self, i: usize) -> Option<Key> {
+        self.slots
+            .iter()
+            .find(|(_, (o, d))| (*o..*o + *d).contains(&i))
+            .map(|(k, _)| *k)
+    }
+}
+
+/// The incremental smoother.
+#[derive(Debug)]
+pub struct Smoother {
+    params: SmootherParams,
+    factors: Vec<Box<dyn Factor>>,
+    values: Values,
+    chi2: f64,
+    engine: refactor::RefactorEngine,
+}
+
+impl Smoother {
+    /// An empty smoother.
+    pub fn new(params: SmootherParams) -> Self {
+        Smoother {
+            params,
+            factors: Vec::new(),
+            values: Values::new(),
+            chi2: 0.0,
+            engine: refactor::RefactorEngine::default(),
+        }
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &SmootherParams {
+        &self.params
+    }
+
+    /// Adds factors and the initial values of new variables, then iterates to the optimum of the
+    /// whole graph. On error the smoother is left as it was before the call.
+    pub fn update(
+        &mut self,
+        new_factors: Vec<Box<dyn Factor>>,
+        new_values: Values,
+    ) -> Result<UpdateReport, EstimationError> {
+        for (k, _) in new_values.iter() {
+            if self.values.contains(k) {
+                return Err(EstimationError::Invalid(format!(
+                    "update: new value for {k}, which already has a value"
+                )));
+            }
+        }
+        for f in &new_factors {
+            for &k in f.keys() {
+                if !self.values.contains(k) && !new_values.contains(k) {
+                    return Err(EstimationError::MissingKey(k));
+                }
+            }
+        }
+        let saved_values = self.values.clone();
+        let n_old = self.factors.len();
+        for (k, v) in new_values.iter() {
+            self.values.insert_variable(k, v.clone());
+        }
+        self.factors.extend(new_factors);
+        match self
+            .engine
+            .optimize(&self.params, &self.factors, &mut self.values)
+        {
+            Ok(report) => {
+                self.chi2 = report.chi2_after;
+                Ok(report)
+            }
+            Err(e) => {
+                self.factors.truncate(n_old);
+                self.values = saved_values;
+                self.engine.invalidate();
+                Err(e)
+            }
+        }
+    }
+
+    /// The current estimate.
+    pub fn estimate(&self) -> &Values {
+        &self.values
+    }
+
+    /// chi2 of the graph at the current estimate (`Σ‖r‖²_Σ`, twice GTSAM's `error()`).
+    pub fn chi2(&self) -> f64 {
+        self.chi2
+    }
+
+    /// Number of factors.
+    pub fn num_factors(&self) -> usize {
+        self.factors.len()
+    }
+
+    /// The factors, in insertion order.
+    pub fn factors(&self) -> &[Box<dyn Factor>] {
+        &self.factors
+    }
+
+    /// Marginal covariance of one variable at the current estimate (tangent order of its type).
+    pub fn marginal_covariance(&mut self, key: Key) -> Result<DMatrix<f64>, EstimationError> {
+        self.joint_marginal(&[key])
+    }
+
+    /// Joint marginal covariance of `keys` at the current estimate, blocks in the order given.
+    pub fn joint_marginal(&mut self, keys: &[Key]) -> Result<DMatrix<f64>, EstimationError> {
+        for &k in keys {
+            if !self.values.contains(k) {
+                return Err(EstimationError::MissingKey(k));
+            }
+        }
+        self.engine
+            .joint_marginal(&self.factors, &self.values, keys)
+    }
+}
+
+/// Total chi2 of `factors` at `values`.
+pub(crate) fn total_chi2(
+    factors: &[Box<dyn Factor>],
+    values: &Values,
+) -> Result<f64, EstimationError> {
+    let mut s = 0.0;
+    for f in factors {
+        s += f.chi2(values)?;
+    }
+    Ok(s)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,215 @@
+use nalgebra::{DMatrix, DVector};
+
+use super::*;
+use crate::estimation::geometry::UavPose;
+use crate::estimation::synthetic::{OnlineSequence, SyntheticParams};
+
+/// A short sequence with two laps, so loops close through landmarks.
+fn small_params(keyframes: usize) -> SyntheticParams {
+    SyntheticParams {
+        keyframes,
+        lap_keyframes: 30,
+        corridor_half_width_m: 15.0,
+        landmark_density_per_m2: 0.05,
+        ..SyntheticParams::default()
+    }
+}
+
+/// Dense normal equations of the whole graph at `values` (the test's independent reference).
+fn dense_normal(
+    factors: &[Box<dyn Factor>],
+    values: &Values,
+) -> (Layout, DMatrix<f64>, DVector<f64>) {
+    let layout = Layout::of(values);
+    let mut h = DMatrix::zeros(layout.dim, layout.dim);
+    let mut g = DVector::zeros(layout.dim);
+    for f in factors {
+        let lf = f.linearize(values).unwrap();
+        for (a, ja) in lf.jacobians.iter().enumerate() {
+            let (oa, da) = layout.slots[&lf.keys[a]];
+            let mut ga = g.rows_mut(oa, da);
+            ga += ja.transpose() * &lf.b;
+            for (b, jb) in lf.jacobians.iter().enumerate() {
+                let (ob, db) = layout.slots[&lf.keys[b]];
+                let mut blk = h.view_mut((oa, ob), (da, db));
+                blk += ja.transpose() * jb;
+            }
+        }
+    }
+    (layout, h, g)
+}
+
+/// Batch Gauss-Newton with dense Cholesky, iterated far past the smoother's tolerance.
+fn dense_batch(factors: &[Box<dyn Factor>], start: &Values) -> (Values, f64) {
+    let mut values = start.clone();
+    for _ in 0..50 {
+        let (layout, h, g) = dense_normal(factors, &values);
+        let delta = h
+            .cholesky()
+            .expect("batch system is positive definite")
+            .solve(&(-g));
+        values = refactor::retract_all(&values, &layout, delta.as_slice(), 1.0);
+        if delta.amax() < 1e-10 {
+            break;
+        }
+    }
+    let chi2 = total_chi2(factors, &values).unwrap();
+    (values, chi2)
+}
+
+fn run(engine: Engine, seq: &OnlineSequence, upto: usize) -> Smoother {
+    let mut s = Smoother::new(SmootherParams {
+        engine,
+        ..SmootherParams::default()
+    });
+    for step in &seq.steps[..upto] {
+        let init = step.initial_values_from(s.estimate(), &seq.camera);
+        s.update(step.factors(), init).unwrap();
+    }
+    s
+}
+
+fn check_matches_batch_every_step(engine: Engine) {
+    let seq = OnlineSequence::generate(&small_params(70)).unwrap();
+    let mut s = Smoother::new(SmootherParams {
+        engine,
+        ..SmootherParams::default()
+    });
+    let mut all: Vec<Box<dyn Factor>> = Vec::new();
+    let mut batch_start = Values::new();
+    for step in &seq.steps {
+        let init = step.initial_values_from(s.estimate(), &seq.camera);
+        for (k, v) in init.iter() {
+            batch_start.insert_variable(k, v.clone());
+        }
+        all.extend(step.factors());
+        let report = s.update(step.factors(), init).unwrap();
+        // The batch solve starts from its own previous optimum plus the new initial values.
+        let (batch, batch_chi2) = dense_batch(&all, &batch_start);
+        batch_start = batch;
+        let rel = (report.chi2_after - batch_chi2).abs() / batch_chi2;
+        assert!(
+            rel < 1e-6,
+            "step {}: smoother chi2 {} batch {} (rel {rel:e})",
+            step.index,
+            report.chi2_after,
+            batch_chi2
+        );
+        assert!((s.chi2() - total_chi2(&all, s.estimate()).unwrap()).abs() <= 1e-9 * s.chi2());
+    }
+    // And at the end from a cold start: dead reckoning for every variable.
+    let mut cold = Values::new();
+    for step in &seq.steps {
+        for (k, v) in step.new_values.iter() {
+            cold.insert_variable(k, v.clone());
+        }
+    }
+    let (_, cold_chi2) = dense_batch(&all, &cold);
+    assert!(
+        (s.chi2() - cold_chi2).abs() / cold_chi2 < 1e-6,
+        "final {} vs cold batch {}",
+        s.chi2(),
+        cold_chi2
+    );
+}
+
+#[test]
+fn refactor_engine_matches_dense_batch_after_every_step() {
+    check_matches_batch_every_step(Engine::Refactor);
+}
+
+fn check_deterministic(engine: Engine) {
+    let seq = OnlineSequence::generate(&small_params(60)).unwrap();
+    let a = run(engine, &seq, 60);
+    let b = run(engine, &seq, 60);
+    // Bit-identical, not merely close.
+    assert_eq!(a.estimate(), b.estimate());
+    assert_eq!(a.chi2().to_bits(), b.chi2().to_bits());
+}
+
+#[test]
+fn refactor_engine_is_deterministic() {
+    check_deterministic(Engine::Refactor);
+}
+
+fn check_failed_update_keeps_state(engine: Engine) {
+    let seq = OnlineSequence::generate(&small_params(45)).unwrap();
+    let mut s = run(engine, &seq, 40);
+    let before_values = s.estimate().clone();
+    let before_chi2 = s.chi2();
+    let before_factors = s.num_factors();
+    // A new pose that no factor constrains: the system is singular at that pose.
+    let mut lonely = Values::new();
+    lonely.insert(
+        Key::pose(999),
+        UavPose::new(nalgebra::Vector3::new(1.0, 2.0, 3.0), 0.1),
+    );
+    let step = &seq.steps[40];
+    let init = step.initial_values_from(s.estimate(), &seq.camera);
+    let mut bad_values = init.clone();
+    bad_values.insert_variable(
+        Key::pose(999),
+        lonely.variable(Key::pose(999)).unwrap().clone(),
+    );
+    let err = s.update(step.factors(), bad_values).unwrap_err();
+    assert_eq!(
+        err,
+        EstimationError::NotPositiveDefinite {
+            near: Some(Key::pose(999))
+        },
+        "{err}"
+    );
+    assert!(err.to_string().contains("x999"));
+    assert_eq!(s.estimate(), &before_values);
+    assert_eq!(s.chi2().to_bits(), before_chi2.to_bits());
+    assert_eq!(s.num_factors(), before_factors);
+    // A factor on a key with no value is rejected up front, state untouched too.
+    let err = s.update(step.factors(), Values::new());
+    assert!(err.is_err());
+    assert_eq!(s.estimate(), &before_values);
+    // The same step without the bad variable then gives exactly what a smoother that never saw
+    // the failures gives.
+    s.update(step.factors(), init).unwrap();
+    let reference = run(engine, &seq, 41);
+    assert_eq!(s.estimate(), reference.estimate());
+}
+
+#[test]
+fn refactor_engine_failed_update_keeps_state() {
+    check_failed_update_keeps_state(Engine::Refactor);
+}
+
+fn check_marginals_match_dense_inverse(engine: Engine) {
+    let seq = OnlineSequence::generate(&small_params(50)).unwrap();
+    let mut s = run(engine, &seq, 50);
+    let all: Vec<Box<dyn Factor>> = seq.steps.iter().flat_map(|st| st.factors()).collect();
+    let (layout, h, _) = dense_normal(&all, s.estimate());
+    let cov = h.try_inverse().unwrap();
+    let last = Key::pose(49);
+    let lm = s.estimate().keys().filter(|k| !k.is_pose()).nth(3).unwrap();
+    let first = Key::pose(0);
+    let keys = [last, lm, first];
+    let joint = s.joint_marginal(&keys).unwrap();
+    let idx: Vec<usize> = keys
+        .iter()
+        .flat_map(|k| {
+            let (o, d) = layout.slots[k];
+            o..o + d
+        })
+        .collect();
+    let expect = DMatrix::from_fn(idx.len(), idx.len(), |r, c| cov[(idx[r], idx[c])]);
+    let rel = (&joint - &expect).norm() / expect.norm();
+    assert!(
+        rel < 1e-8,
+        "joint marginal differs from the dense inverse by {rel:e}"
+    );
+    let single = s.marginal_covariance(last).unwrap();
+    let expect1 = expect.view((0, 0), (4, 4)).into_owned();
+    assert!((&single - &expect1).norm() / expect1.norm() < 1e-8);
+    assert!(s.joint_marginal(&[Key::landmark(123_456)]).is_err());
+}
+
+#[test]
+fn refactor_engine_marginals_match_dense_inverse() {
+    check_marginals_match_dense_inverse(Engine::Refactor);
+}
