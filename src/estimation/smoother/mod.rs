@@ -8,11 +8,15 @@
 //!   sparse Cholesky each iteration (the symbolic analysis is reused while the pattern holds).
 //!   Simple and exact; linear in the graph per update. The reference the fast engine is tested
 //!   against.
+//! - [`Engine::Local`] (default): Gauss-Newton on the region the update disturbs, grown until
+//!   the gradient outside it is negligible (see `local.rs`); per-update work follows the size of
+//!   the disturbance, not of the graph.
 //!
 //! A failed update (singular system, bad input) returns the error and leaves the smoother exactly
 //! as it was before the call.
 
 pub mod bench;
+mod local;
 mod refactor;
 
 use std::collections::BTreeMap;
@@ -29,6 +33,8 @@ use super::values::Values;
 pub enum Engine {
     /// Relinearise and refactorise everything each Gauss-Newton iteration (faer sparse Cholesky).
     Refactor,
+    /// Gauss-Newton on the disturbed region only, grown until the outside gradient is negligible.
+    Local,
 }
 
 /// Smoother parameters.
@@ -42,6 +48,11 @@ pub struct SmootherParams {
     pub relative_chi2_tolerance: f64,
     /// The linear-algebra engine.
     pub engine: Engine,
+    /// [`Engine::Local`]: rings of neighbours added around the disturbed variables at first.
+    pub local_hops: usize,
+    /// [`Engine::Local`]: a boundary variable joins the region when moving it alone would lower
+    /// chi2 by more than this (`gᵀ D⁻¹ g`).
+    pub gradient_tolerance: f64,
 }
 
 impl Default for SmootherParams {
@@ -50,7 +61,9 @@ impl Default for SmootherParams {
             max_iterations: 30,
             step_tolerance: 1e-6,
             relative_chi2_tolerance: 1e-12,
-            engine: Engine::Refactor,
+            engine: Engine::Local,
+            local_hops: 1,
+            gradient_tolerance: 1e-6,
         }
     }
 }
@@ -111,6 +124,7 @@ pub struct Smoother {
     values: Values,
     chi2: f64,
     engine: refactor::RefactorEngine,
+    local: local::LocalEngine,
 }
 
 impl Smoother {
@@ -122,6 +136,7 @@ impl Smoother {
             values: Values::new(),
             chi2: 0.0,
             engine: refactor::RefactorEngine::default(),
+            local: local::LocalEngine::default(),
         }
     }
 
@@ -151,24 +166,74 @@ impl Smoother {
                 }
             }
         }
-        let saved_values = self.values.clone();
         let n_old = self.factors.len();
+        let new_keys: Vec<Key> = new_values.keys().collect();
         for (k, v) in new_values.iter() {
             self.values.insert_variable(k, v.clone());
         }
         self.factors.extend(new_factors);
-        match self
-            .engine
-            .optimize(&self.params, &self.factors, &mut self.values)
-        {
+        let result = match self.params.engine {
+            Engine::Refactor => {
+                let saved_values = self.values.clone();
+                let r = self
+                    .engine
+                    .optimize(&self.params, &self.factors, &mut self.values);
+                if r.is_err() {
+                    self.values = saved_values;
+                }
+                r
+            }
+            Engine::Local => self.update_local(n_old, &new_keys),
+        };
+        match result {
             Ok(report) => {
                 self.chi2 = report.chi2_after;
                 Ok(report)
             }
             Err(e) => {
+                for k in &new_keys {
+                    self.values.remove(*k);
+                }
                 self.factors.truncate(n_old);
-                self.values = saved_values;
                 self.engine.invalidate();
+                self.local.truncate(n_old, &new_keys);
+                Err(e)
+            }
+        }
+    }
+
+    fn update_local(
+        &mut self,
+        n_old: usize,
+        new_keys: &[Key],
+    ) -> Result<UpdateReport, EstimationError> {
+        let mut chi2_before = self.chi2;
+        for f in &self.factors[n_old..] {
+            chi2_before += f.chi2(&self.values)?;
+        }
+        self.local.add_factors(&self.factors, n_old);
+        let mut undo = BTreeMap::new();
+        match self.local.optimize(
+            &self.params,
+            &self.factors,
+            &mut self.values,
+            n_old,
+            new_keys,
+            &mut undo,
+        ) {
+            Ok(r) => Ok(UpdateReport {
+                iterations: r.iterations,
+                chi2_before,
+                chi2_after: chi2_before + r.chi2_delta,
+                variables: self.values.len(),
+                factors: self.factors.len(),
+                relinearized_factors: r.relinearized,
+                reeliminated_variables: r.region_variables,
+            }),
+            Err(e) => {
+                for (k, v) in undo {
+                    self.values.insert_variable(k, v);
+                }
                 Err(e)
             }
         }

@@ -57,19 +57,34 @@ pub(crate) fn assemble(
     values: &Values,
     layout: &Layout,
 ) -> Result<Normal, EstimationError> {
+    let refs: Vec<&dyn Factor> = factors.iter().map(|f| f.as_ref()).collect();
+    assemble_subset(&refs, values, layout)
+}
+
+/// As [`assemble`] for some factors, keeping only the blocks of keys in `layout` (the others are
+/// held fixed).
+pub(crate) fn assemble_subset(
+    factors: &[&dyn Factor],
+    values: &Values,
+    layout: &Layout,
+) -> Result<Normal, EstimationError> {
     let mut trip = Vec::new();
     let mut g = vec![0.0; layout.dim];
     for f in factors {
         let lf = f.linearize(values)?;
-        let slots: Vec<(usize, usize)> = lf.keys.iter().map(|k| layout.slots[k]).collect();
+        let slots: Vec<Option<(usize, usize)>> = lf
+            .keys
+            .iter()
+            .map(|k| layout.slots.get(k).copied())
+            .collect();
         for (a, ja) in lf.jacobians.iter().enumerate() {
-            let (oa, da) = slots[a];
+            let Some((oa, da)) = slots[a] else { continue };
             let ga = ja.transpose() * &lf.b;
             for r in 0..da {
                 g[oa + r] += ga[r];
             }
             for (b, jb) in lf.jacobians.iter().enumerate() {
-                let (ob, db) = slots[b];
+                let Some((ob, db)) = slots[b] else { continue };
                 if ob < oa {
                     continue;
                 }
@@ -105,7 +120,7 @@ impl RefactorEngine {
         self.symbolic = None;
     }
 
-    fn factor(
+    pub(crate) fn factor_pub(
         &mut self,
         h: &SparseColMat<usize, f64>,
         layout: &Layout,
@@ -165,7 +180,7 @@ impl RefactorEngine {
         while iterations < params.max_iterations {
             let normal = assemble(factors, values, &layout)?;
             relinearized += factors.len();
-            let llt = self.factor(&normal.h, &layout)?;
+            let llt = self.factor_pub(&normal.h, &layout)?;
             reeliminated += layout.slots.len();
             let mut rhs = Mat::<f64>::from_fn(layout.dim, 1, |i, _| -normal.g[i]);
             llt.solve_in_place(rhs.as_mut());
@@ -223,7 +238,7 @@ impl RefactorEngine {
     ) -> Result<DMatrix<f64>, EstimationError> {
         let layout = Layout::of(values);
         let normal = assemble(factors, values, &layout)?;
-        let llt = self.factor(&normal.h, &layout)?;
+        let llt = self.factor_pub(&normal.h, &layout)?;
         let cols: Vec<usize> = keys
             .iter()
             .flat_map(|k| {

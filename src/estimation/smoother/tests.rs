@@ -213,3 +213,23 @@ fn check_marginals_match_dense_inverse(engine: Engine) {
 fn refactor_engine_marginals_match_dense_inverse() {
     check_marginals_match_dense_inverse(Engine::Refactor);
 }
+
+#[test]
+fn local_engine_matches_dense_batch_after_every_step() {
+    check_matches_batch_every_step(Engine::Local);
+}
+
+#[test]
+fn local_engine_is_deterministic() {
+    check_deterministic(Engine::Local);
+}
+
+#[test]
+fn local_engine_failed_update_keeps_state() {
+    check_failed_update_keeps_state(Engine::Local);
+}
+
+#[test]
+fn local_engine_marginals_match_dense_inverse() {
+    check_marginals_match_dense_inverse(Engine::Local);
+}
