@@ -17,10 +17,13 @@ use crate::estimation::factor::Factor;
 use crate::estimation::key::Key;
 use crate::estimation::values::Values;
 
+/// A symbolic analysis with the pattern (column pointers, row indices) it was made for.
+type CachedSymbolic = (Vec<usize>, Vec<usize>, Arc<SymbolicCholesky<usize>>);
+
 /// Cached symbolic analysis, reused while the sparsity pattern is unchanged.
 #[derive(Debug, Default)]
 pub(crate) struct RefactorEngine {
-    symbolic: Option<(Vec<usize>, Vec<usize>, Arc<SymbolicCholesky<usize>>)>,
+    symbolic: Option<CachedSymbolic>,
 }
 
 /// A numeric factorisation with its symbolic part.
