@@ -372,20 +372,26 @@ impl Optimizer<'_> {
             let delta = self.solve_step(&ne, None)?;
             let candidate = self.system.layout().retract(&values, &delta);
             let new_chi2 = self.graph.chi2(&candidate)?;
-            self.report.iterations += 1;
-            let stop = check_convergence(params, chi2, new_chi2);
-            let increased = new_chi2 > chi2;
-            if increased && stop != Some(Termination::Converged) {
-                // A real increase: keep the better values and say why we stopped.
-                self.report.termination = Termination::ErrorIncreased;
+            if new_chi2 > chi2 {
+                // GTSAM's checkConvergence stops on any increase too; we keep the better values
+                // and only call it convergence when the increase is round-off sized.
+                let rise = new_chi2 - chi2;
+                let tiny = rise <= params.relative_error_tol * chi2
+                    || 0.5 * rise <= params.absolute_error_tol;
+                self.report.converged = tiny;
+                self.report.termination = if tiny {
+                    Termination::Converged
+                } else {
+                    Termination::ErrorIncreased
+                };
                 return Ok(values);
             }
-            if !increased {
-                values = candidate;
-                chi2 = new_chi2;
-                self.report.chi2_history.push(chi2);
-            }
-            if let Some(t) = stop {
+            let before = chi2;
+            values = candidate;
+            chi2 = new_chi2;
+            self.report.iterations += 1;
+            self.report.chi2_history.push(chi2);
+            if let Some(t) = check_convergence(params, before, chi2) {
                 self.report.converged = true;
                 self.report.termination = t;
                 return Ok(values);
@@ -523,6 +529,61 @@ mod tests {
     struct UavPrior {
         keys: [Key; 1],
         z: UavPose,
+    }
+
+    /// `r = atan(p)` per component: Gauss-Newton overshoots from |p| > ~1.4.
+    #[derive(Debug, Clone)]
+    struct Atan {
+        keys: [Key; 1],
+    }
+
+    impl Residual for Atan {
+        fn keys(&self) -> &[Key] {
+            &self.keys
+        }
+        fn dim(&self) -> usize {
+            2
+        }
+        fn evaluate(
+            &self,
+            v: &Values,
+            j: Option<&mut Vec<DMatrix<f64>>>,
+        ) -> Result<DVector<f64>, EstimationError> {
+            let p = v.get::<Point2>(self.keys[0])?.0;
+            if let Some(j) = j {
+                j.clear();
+                j.push(DMatrix::from_diagonal(&DVector::from_column_slice(&[
+                    1.0 / (1.0 + p.x * p.x),
+                    1.0 / (1.0 + p.y * p.y),
+                ])));
+            }
+            Ok(DVector::from_column_slice(&[p.x.atan(), p.y.atan()]))
+        }
+    }
+
+    #[test]
+    fn gauss_newton_that_increases_the_error_stops_with_a_report_and_lm_recovers() {
+        let mut g = Graph::new();
+        g.add(factor(
+            Atan {
+                keys: [Key::pose(0)],
+            },
+            &[1.0, 1.0],
+        ));
+        let mut v = Values::new();
+        v.insert(Key::pose(0), Point2::new(2.0, -2.5));
+        let (out, report) = solve(&g, &v, &SolverParams::with_method(Method::GaussNewton)).unwrap();
+        assert_eq!(report.termination, Termination::ErrorIncreased);
+        assert!(!report.converged);
+        assert_eq!(out, v, "the values before the bad step are returned");
+        assert_eq!(report.chi2_final, report.chi2_initial);
+        let (out, report) = solve(&g, &v, &SolverParams::default()).unwrap();
+        assert!(report.converged, "{report:?}");
+        assert!(
+            report.factorizations > report.iterations,
+            "λ was raised at least once"
+        );
+        assert!(out.get::<Point2>(Key::pose(0)).unwrap().0.amax() < 1e-4);
     }
 
     /// A factor whose residual is NaN.
