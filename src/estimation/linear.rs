@@ -789,6 +789,36 @@ impl LinearSystem {
         method: OrderingMethod,
         last: &[Key],
     ) -> Result<Self, EstimationError> {
+        let (pattern, scalar) = Self::pattern_for(factor_keys, values, method, last)?;
+        let cholesky = SparseCholesky::analyze(&pattern, scalar)?;
+        Ok(LinearSystem { pattern, cholesky })
+    }
+
+    /// Re-targets the system at a (possibly changed) factor list. The symbolic analysis is kept
+    /// when the new layout and sparsity equal the old ones; returns whether it was redone.
+    pub fn update(
+        &mut self,
+        factor_keys: &[&[Key]],
+        values: &Values,
+        method: OrderingMethod,
+        last: &[Key],
+    ) -> Result<bool, EstimationError> {
+        let (pattern, scalar) = Self::pattern_for(factor_keys, values, method, last)?;
+        let reanalyse = !pattern.same_structure(&self.pattern);
+        if reanalyse {
+            self.cholesky = SparseCholesky::analyze(&pattern, scalar)?;
+        }
+        // The scatter slots follow the new factor list even when the structure is unchanged.
+        self.pattern = pattern;
+        Ok(reanalyse)
+    }
+
+    fn pattern_for(
+        factor_keys: &[&[Key]],
+        values: &Values,
+        method: OrderingMethod,
+        last: &[Key],
+    ) -> Result<(BlockPattern, ScalarOrdering), EstimationError> {
         let keys = graph_keys(factor_keys.iter().copied());
         let (order, scalar) = match method {
             OrderingMethod::BlockAmd => (
@@ -804,8 +834,7 @@ impl LinearSystem {
         };
         let layout = BlockLayout::new(&order, values)?;
         let pattern = BlockPattern::new(layout, factor_keys.iter().copied())?;
-        let cholesky = SparseCholesky::analyze(&pattern, scalar)?;
-        Ok(LinearSystem { pattern, cholesky })
+        Ok((pattern, scalar))
     }
 
     /// The layout (variable → columns).
@@ -937,6 +966,46 @@ mod tests {
             let lin = linearized_chi2(&sys.pattern, &factors, &x);
             assert!((lin - (ne.b_squared - g.dot(&xd))).abs() < 1e-9);
         }
+    }
+
+    #[test]
+    fn symbolic_analysis_is_reused_while_the_pattern_holds() {
+        let v = values(4);
+        let k: Vec<Key> = (0..4).map(Key::pose).collect();
+        let a = [
+            vec![k[0]],
+            vec![k[0], k[1]],
+            vec![k[1], k[2]],
+            vec![k[2], k[3]],
+        ];
+        let keys: Vec<&[Key]> = a.iter().map(|x| x.as_slice()).collect();
+        let mut sys = LinearSystem::new(&keys, &v, OrderingMethod::BlockAmd, &[]).unwrap();
+        // The same factors again, and a duplicate of an existing factor: same structure.
+        assert!(
+            !sys.update(&keys, &v, OrderingMethod::BlockAmd, &[])
+                .unwrap()
+        );
+        let mut more = keys.clone();
+        more.push(&a[1]);
+        assert!(
+            !sys.update(&more, &v, OrderingMethod::BlockAmd, &[])
+                .unwrap()
+        );
+        assert_eq!(sys.pattern.n_factors(), 5);
+        // A loop closure changes the pattern.
+        let closure = [k[3], k[0]];
+        more.push(&closure);
+        assert!(
+            sys.update(&more, &v, OrderingMethod::BlockAmd, &[])
+                .unwrap()
+        );
+        let factors: Vec<LinearFactor> = more
+            .iter()
+            .enumerate()
+            .map(|(i, ks)| lf(ks, 2, i as u64))
+            .collect();
+        let ne = NormalEquations::assemble(&sys.pattern, &factors).unwrap();
+        sys.cholesky.factorize(&sys.pattern, &ne.h, None).unwrap();
     }
 
     #[test]
