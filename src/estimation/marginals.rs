@@ -48,7 +48,9 @@ impl JointMarginal {
 /// Marginals of a graph linearised at a set of values (GTSAM's `Marginals`).
 #[derive(Clone, Debug)]
 pub struct Marginals {
-    keys: Vec<Key>,
+    /// AMD order of the whole variable graph, computed once; each query moves its variables to
+    /// the end of it (eliminating them last is what a constrained ordering does anyway).
+    base_order: Vec<Key>,
     factor_keys: Vec<Vec<Key>>,
     linear: Vec<LinearFactor>,
     values: Values,
@@ -83,8 +85,9 @@ impl Marginals {
                 kept.insert_variable(k, v.clone());
             }
         }
+        let base_order = block_amd_order(&keys, factor_keys.iter().map(|v| v.as_slice()), &[])?;
         Ok(Marginals {
-            keys,
+            base_order,
             factor_keys,
             linear,
             values: kept,
@@ -114,16 +117,22 @@ impl Marginals {
                 "marginal of an empty set of keys".into(),
             ));
         }
+        let mut wanted = std::collections::BTreeSet::new();
         for &k in keys {
             if !self.values.contains(k) {
                 return Err(EstimationError::MissingKey(k));
             }
+            if !wanted.insert(k) {
+                return Err(EstimationError::Invalid(format!("key {k} requested twice")));
+            }
         }
-        let order = block_amd_order(
-            &self.keys,
-            self.factor_keys.iter().map(|v| v.as_slice()),
-            keys,
-        )?;
+        let mut order: Vec<Key> = self
+            .base_order
+            .iter()
+            .copied()
+            .filter(|k| !wanted.contains(k))
+            .collect();
+        order.extend_from_slice(keys);
         let layout = BlockLayout::new(&order, &self.values)?;
         let n_wanted = keys.len();
         let mut offsets = Vec::with_capacity(n_wanted + 1);
