@@ -4,8 +4,8 @@
 //! `<include>`s (ardupilotmega.xml and its includes) are stripped before running
 //! mavlink-bindgen, because the standard messages come precompiled from the mavlink crate's
 //! `dialect-ardupilotmega` feature. Generating all of ardupilotmega into this crate would put
-//! ~250k lines of generated code into every incremental rebuild of sightline (measured figures in
-//! `src/mav/mod.rs`). `src/mav/dialect.rs` joins both halves into one message enum.
+//! 2.1 MB of generated code into sightline: measured +7 s CPU (~30 s wall on the shared machine)
+//! on every incremental rebuild, against 0.1 s for this split (figures in `src/mav/mod.rs`). `src/mav/dialect.rs` joins both halves into one message enum.
 
 use std::env;
 use std::fs;

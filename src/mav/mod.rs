@@ -21,10 +21,20 @@
 //! runs mavlink-bindgen only on the definitions `sightline.xml` adds (the includes stripped), so
 //! sightline itself compiles ~10 kB of generated code instead of the 2.1 MB that ardupilotmega
 //! generates. [`dialect::DialectMessage`] joins the two generated enums and dispatches on the
-//! message id, so framing and transports see one dialect. Measured (2 shared cores, loaded):
-//! generating the whole dialect into the crate costs minutes per clean build of the crate and
-//! tens of seconds per incremental one (see the `mav` helper's report for the figures); the
-//! split costs the mavlink dependency ~45 s once and sightline's incremental rebuild stays ~1.5 s.
+//! message id, so framing and transports see one dialect.
+//!
+//! Measured on this 2-core machine shared by ~8 builds (load ~16), dev profile (our crate at
+//! opt-level 1), in scratch crates holding only the generated code plus one small file, timed
+//! with `/usr/bin/time` (CPU seconds are the comparable figure; wall time depends on the load):
+//!
+//! | variant | rebuild of the crate's generated code | touching another file of the crate |
+//! |---|---|---|
+//! | whole dialect generated into the crate (2.1 MB) | 252 s wall, 49.5 s CPU | 29–32 s wall, 7.1–7.6 s CPU |
+//! | split: prebuilt ardupilotmega + 10 kB generated | 1.6 s wall, 0.26 s CPU | 0.6 s wall, 0.11 s CPU |
+//!
+//! The split pays the mavlink crate's ardupilotmega module once per clean target (≈45 s wall
+//! measured when it was added here); the whole-dialect variant would add ~7 s of CPU to every
+//! incremental build of sightline, for every helper, so the split is used.
 //!
 //! # Layers (bytes → frames → messages → typed values)
 //! - [`frame`]: [`frame::FrameDecoder`] (no I/O; any chunking; garbage, bad CRCs, truncation and

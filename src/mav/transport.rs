@@ -604,6 +604,38 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn a_full_peer_table_evicts_the_least_recently_heard_but_never_the_target() {
+        let target = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let target_addr = target.local_addr().unwrap();
+        let mut vehicle = UdpLink::open(Endpoint::UdpOut(target_addr), 1, 1)
+            .await
+            .unwrap();
+        let addr = vehicle.local_addr().unwrap();
+        let local = SocketAddr::from(([127, 0, 0, 1], addr.port()));
+        let mut enc = FrameEncoder::new(255, 190);
+        let mut clients = Vec::new();
+        for _ in 0..MAX_PEERS {
+            let c = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+            c.send_to(&enc.encode(&heartbeat(0)).unwrap(), local)
+                .await
+                .unwrap();
+            vehicle.recv().await.unwrap();
+            clients.push(c);
+        }
+        let peers = vehicle.peers();
+        assert_eq!(peers.len(), MAX_PEERS);
+        assert!(peers.contains(&PeerId::Udp(target_addr)));
+        assert!(!peers.contains(&PeerId::Udp(clients[0].local_addr().unwrap())));
+        assert!(peers.contains(&PeerId::Udp(clients[1].local_addr().unwrap())));
+        assert_eq!(vehicle.stats().peers_evicted, 1);
+        assert_eq!(
+            vehicle.stats().decode.frames,
+            MAX_PEERS as u64,
+            "evicted peers still count"
+        );
+    }
+
+    #[tokio::test]
     async fn udpout_sends_to_its_target_and_answers_it() {
         let client = UdpSocket::bind("127.0.0.1:0").await.unwrap();
         let client_addr = client.local_addr().unwrap();
