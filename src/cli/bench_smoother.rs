@@ -5,9 +5,13 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Instant;
 
 use anyhow::Context;
 
+use sightline::estimation::smoother::SmootherParams;
+use sightline::estimation::smoother::bench::run_online;
+use sightline::estimation::synthetic::SyntheticParams;
 use sightline::io::Dataset;
 use sightline::io::pipeline::{InitMode, SolveOptions, percentile, solve_dataset};
 
@@ -196,11 +200,36 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             )),
         }
     }
-    // The online sequence needs the incremental smoother, which is not on main yet.
-    let online: Option<OnlineRow> = None;
-    if !args.skip_online {
-        skipped.push("online sequence (the incremental smoother is not on main yet)".to_string());
-    }
+    let online = if args.skip_online {
+        None
+    } else {
+        if !args.json {
+            eprintln!("bench smoother: online sequence (5,000 keyframes) ...");
+        }
+        let params = SyntheticParams::default();
+        let start = Instant::now();
+        let mut clock = || start.elapsed().as_secs_f64();
+        let run = run_online(&params, SmootherParams::default(), &mut clock)
+            .context("online sequence")?;
+        let total_s = start.elapsed().as_secs_f64();
+        let w1000 = run
+            .window(1000)
+            .context("the online run is shorter than 1,000 keyframes")?;
+        let w5000 = run
+            .window(5000)
+            .context("the online run is shorter than 5,000 keyframes")?;
+        Some(OnlineRow {
+            median_ms_1000: w1000.median_ms,
+            p99_ms_1000: w1000.p99_ms,
+            median_ms_5000: w5000.median_ms,
+            p99_ms_5000: w5000.p99_ms,
+            max_ms_5000: w5000.max_ms,
+            total_s,
+            keyframes: run.step_s.len(),
+            factors: run.factors,
+            peak_rss_mb: peak_rss_mb(),
+        })
+    };
     let mut datasets = BTreeMap::new();
     for path in files {
         let name = path
