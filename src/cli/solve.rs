@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 
+use sightline::estimation::smoother::{Engine, SmootherParams};
 use sightline::estimation::solver::{Clock, Method};
 use sightline::estimation::{Key, Values, Variable};
 use sightline::io::pipeline::{InitMode, SolveOptions, SolveOutcome, percentile, solve_dataset};
@@ -19,6 +20,15 @@ pub enum MethodArg {
     Gn,
     /// Levenberg-Marquardt (GTSAM's schedule).
     Lm,
+}
+
+/// Linear-algebra engine of the incremental smoother.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EngineArg {
+    /// Gauss-Newton on the disturbed region, grown until the outside gradient is negligible.
+    Local,
+    /// Relinearise and refactorise the whole graph every iteration.
+    Refactor,
 }
 
 /// Initialisation of a batch solve.
@@ -73,6 +83,14 @@ pub struct SolveArgs {
     /// Feed the graph pose by pose through the incremental smoother (reports step times).
     #[arg(long)]
     pub incremental: bool,
+    /// Engine of the incremental smoother (with --incremental).
+    #[arg(long, value_enum, default_value = "local")]
+    pub engine: EngineArg,
+    /// Local engine: a boundary variable joins the region when moving it would lower chi2 by
+    /// more than this. The smoother's own default (1e-6) ends 2.4e-5 relative above the batch
+    /// optimum on w100.graph; 1e-9 reaches it.
+    #[arg(long, value_name = "G", default_value_t = 1e-9)]
+    pub gradient_tolerance: f64,
     /// Gauge prior on the first pose at its initial value, this sigma on every tangent component.
     #[arg(long, value_name = "S")]
     pub prior_sigma: Option<f64>,
@@ -173,6 +191,14 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
         stage_iterations: args.stage_iterations,
         marginal,
         max_iterations: args.max_iterations,
+        smoother: SmootherParams {
+            engine: match args.engine {
+                EngineArg::Local => Engine::Local,
+                EngineArg::Refactor => Engine::Refactor,
+            },
+            gradient_tolerance: args.gradient_tolerance,
+            ..SmootherParams::default()
+        },
     };
     let clock = WallClock::new();
     let outcome = solve_dataset(&dataset, &options, &clock).with_context(|| {

@@ -63,6 +63,8 @@ pub struct SolveOptions {
     pub marginal: Option<Key>,
     /// Batch solver iteration limit.
     pub max_iterations: usize,
+    /// Parameters of the incremental smoother.
+    pub smoother: SmootherParams,
 }
 
 impl Default for SolveOptions {
@@ -77,6 +79,12 @@ impl Default for SolveOptions {
             stage_iterations: 2,
             marginal: None,
             max_iterations: 100,
+            // The smoother's default gradient tolerance (1e-6) stops 2.4e-5 relative above the
+            // batch optimum on w100.graph; 1e-9 ends at it.
+            smoother: SmootherParams {
+                gradient_tolerance: 1e-9,
+                ..SmootherParams::default()
+            },
         }
     }
 }
@@ -223,7 +231,8 @@ pub fn solve_dataset(
         marginal_time_s: 0.0,
     };
     if options.incremental {
-        let (values, step_s, iterations) = run_incremental(ds, options.prior_sigma, clock)?;
+        let (values, step_s, iterations) =
+            run_incremental(ds, options.prior_sigma, &options.smoother, clock)?;
         outcome.values = values;
         outcome.step_s = step_s;
         outcome.iterations = iterations;
@@ -267,9 +276,10 @@ pub fn solve_dataset(
 pub fn run_incremental(
     ds: &Dataset,
     prior_sigma: Option<f64>,
+    params: &SmootherParams,
     clock: &dyn Clock,
 ) -> Result<(Values, Vec<f64>, usize), IoError> {
-    let mut smoother = Smoother::new(SmootherParams::default());
+    let mut smoother = Smoother::new(params.clone());
     let mut step_s = Vec::with_capacity(ds.poses.len());
     let mut iterations = 0;
     for (i, step) in incremental_steps(ds).iter().enumerate() {
@@ -375,4 +385,74 @@ pub fn percentile(v: &[f64], q: f64) -> f64 {
     let pos = q.clamp(0.0, 1.0) * (s.len() - 1) as f64;
     let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
     s[lo] + (s[hi] - s[lo]) * (pos - lo as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::parse_graph;
+
+    fn dataset(text: &str) -> Dataset {
+        Dataset::from_graph_file(parse_graph(text, "t.graph").unwrap()).unwrap()
+    }
+
+    #[test]
+    fn steps_group_edges_by_their_newest_pose_and_predict_new_variables() {
+        let ds = dataset(
+            "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 5 5 0\nVERTEX_SE2 2 9 9 0\n\
+             EDGE_SE2 1 0 -1 0 0 1 0 0 1 0 1\nBR 1 5 0 2 0.1 0.1\n\
+             EDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\nEDGE_SE2 2 0 -2 0 0 1 0 0 1 0 1\n",
+        );
+        let steps = incremental_steps(&ds);
+        let edges: Vec<Vec<usize>> = steps.iter().map(|s| s.edges.clone()).collect();
+        assert_eq!(edges, vec![vec![], vec![0, 1], vec![2, 3]]);
+        // Pose 1 is predicted from pose 0 through the inverse of edge 1→0, the landmark from
+        // pose 1's prediction, not from the file's (5, 5).
+        let mut known = Values::new();
+        known.insert(Key::pose(0), crate::estimation::Pose2::new(0.0, 0.0, 0.0));
+        let new = step_values(&ds, &steps[1], &known);
+        let Some(crate::estimation::Variable::Pose2(p1)) = new.variable(Key::pose(1)) else {
+            panic!()
+        };
+        assert!((p1.x - 1.0).abs() < 1e-15 && p1.y.abs() < 1e-15);
+        let Some(crate::estimation::Variable::Point2(l)) = new.variable(Key::landmark(5)) else {
+            panic!()
+        };
+        assert!((l.0 - nalgebra::Vector2::new(3.0, 0.0)).norm() < 1e-15);
+        assert_eq!(new.len(), 2);
+    }
+
+    #[test]
+    fn percentile_interpolates_like_numpy() {
+        let v = [4.0, 1.0, 3.0, 2.0];
+        assert_eq!(percentile(&v, 0.5), 2.5);
+        assert_eq!(percentile(&v, 1.0), 4.0);
+        assert!((percentile(&v, 0.99) - 3.97).abs() < 1e-12);
+        assert!(percentile(&[], 0.5).is_nan());
+    }
+
+    #[test]
+    fn auto_init_stages_only_dead_reckoned_files() {
+        let with_vertices =
+            dataset("VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\n");
+        let options = SolveOptions {
+            prior_sigma: Some(0.1),
+            ..SolveOptions::default()
+        };
+        let out = solve_dataset(
+            &with_vertices,
+            &options,
+            &crate::estimation::solver::NoClock,
+        )
+        .unwrap();
+        assert_eq!(out.init, InitMode::File);
+        assert!(out.chi2_final < 1e-20);
+        let odometry = dataset(
+            "ODOMETRY 0 1 1 0 0 0.01 0 0 0.01 0 0.01\nODOMETRY 1 2 1 0 0.1 0.01 0 0 0.01 0 0.01\n",
+        );
+        let out = solve_dataset(&odometry, &options, &crate::estimation::solver::NoClock).unwrap();
+        assert_eq!(out.init, InitMode::Staged);
+        assert_eq!(out.factors, 3);
+        assert!(out.chi2_final < 1e-20);
+    }
 }
