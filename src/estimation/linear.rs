@@ -768,6 +768,17 @@ impl SparseCholesky {
     }
 }
 
+/// The factorisation variant for an ordering: a block (variable) ordering gives natural
+/// supernodes at least one variable wide, where the supernodal kernel wins even when faer's
+/// flop heuristic would pick simplicial (measured: w10000 numeric factorisation 31 ms vs 129 ms,
+/// M3500 3.0 ms vs 5.1 ms).
+pub fn variant_for(ordering: ScalarOrdering) -> FactorVariant {
+    match ordering {
+        ScalarOrdering::Identity => FactorVariant::Supernodal,
+        ScalarOrdering::Amd => FactorVariant::Auto,
+    }
+}
+
 /// The linear system of one graph at one layout: pattern, symbolic analysis and numeric buffers.
 /// Build once per sparsity pattern and reuse across iterations (and across updates, while
 /// [`BlockPattern::same_structure`] holds).
@@ -790,7 +801,7 @@ impl LinearSystem {
         last: &[Key],
     ) -> Result<Self, EstimationError> {
         let (pattern, scalar) = Self::pattern_for(factor_keys, values, method, last)?;
-        let cholesky = SparseCholesky::analyze(&pattern, scalar)?;
+        let cholesky = SparseCholesky::analyze_with(&pattern, scalar, variant_for(scalar))?;
         Ok(LinearSystem { pattern, cholesky })
     }
 
@@ -806,7 +817,7 @@ impl LinearSystem {
         let (pattern, scalar) = Self::pattern_for(factor_keys, values, method, last)?;
         let reanalyse = !pattern.same_structure(&self.pattern);
         if reanalyse {
-            self.cholesky = SparseCholesky::analyze(&pattern, scalar)?;
+            self.cholesky = SparseCholesky::analyze_with(&pattern, scalar, variant_for(scalar))?;
         }
         // The scatter slots follow the new factor list even when the structure is unchanged.
         self.pattern = pattern;

@@ -15,7 +15,8 @@ use super::error::EstimationError;
 use super::factor::{Graph, LinearFactor};
 use super::key::Key;
 use super::linear::{
-    BlockLayout, BlockPattern, NormalEquations, ScalarOrdering, SparseCholesky, block_amd_order,
+    BlockLayout, BlockPattern, FactorVariant, NormalEquations, ScalarOrdering, SparseCholesky,
+    block_amd_order,
 };
 use super::solver::linearize_graph;
 use super::values::Values;
@@ -145,7 +146,11 @@ impl Marginals {
         let k = layout.dim() - first;
         let pattern = BlockPattern::new(layout, self.factor_keys.iter().map(|v| v.as_slice()))?;
         let ne = NormalEquations::assemble(&pattern, &self.linear)?;
-        let mut chol = SparseCholesky::analyze(&pattern, ScalarOrdering::Identity)?;
+        let mut chol = SparseCholesky::analyze_with(
+            &pattern,
+            ScalarOrdering::Identity,
+            FactorVariant::Supernodal,
+        )?;
         chol.factorize(&pattern, &ne.h, None)?;
         let l_bb = chol.trailing_factor(k)?;
         let information = &l_bb * l_bb.transpose();
@@ -169,7 +174,6 @@ impl Marginals {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimation::linear::FactorVariant;
     use crate::estimation::{Point2, Point3, UavPose};
     use nalgebra::{DVector, Vector3};
 
