@@ -62,7 +62,7 @@ impl Default for SmootherParams {
             step_tolerance: 1e-6,
             relative_chi2_tolerance: 1e-12,
             engine: Engine::Local,
-            local_hops: 1,
+            local_hops: 2,
             gradient_tolerance: 1e-6,
         }
     }
