@@ -1,1 +1,31 @@
 //! The SITL emulator (DESIGN §6): simulated world, vehicle and sensors, and its MAVLink wiring.
+//!
+//! The simulation ([`world`], [`vehicle`], [`camera`], [`sim`]) is pure: a virtual clock in
+//! microseconds, every random draw from a seed, no I/O.
+
+pub mod camera;
+pub mod geodetic;
+pub mod sim;
+pub mod vehicle;
+pub mod world;
+
+/// Errors of the SITL layer.
+#[derive(Debug, thiserror::Error)]
+pub enum SitlError {
+    /// A world file could not be read.
+    #[error("cannot read {path}: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The operating system's message.
+        message: String,
+    },
+    /// A world file or world value is invalid.
+    #[error("invalid world: {field}: {message}")]
+    InvalidWorld {
+        /// The offending key (with the file when known).
+        field: String,
+        /// What is wrong with its value.
+        message: String,
+    },
+}
