@@ -5,6 +5,10 @@
 //! Frames: the simulation is ENU/FLU; everything here converts to MAVLink's NED/FRD at the
 //! boundary (x_ned = y_enu, y_ned = x_enu, z_ned = −z_enu, yaw_ned = π/2 − yaw_enu).
 
+// ArduPilot still speaks messages the spec has since deprecated (SET_MODE, SET_GPS_GLOBAL_ORIGIN,
+// REQUEST_DATA_STREAM, PROTOCOL_VERSION, the *_INT frames); clients send them, so must we.
+#![allow(deprecated)]
+
 use std::collections::BTreeMap;
 
 use mavlink::dialects::ardupilotmega as apm;
@@ -13,6 +17,10 @@ use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use num_traits::FromPrimitive;
 
 use super::camera::Detection;
+use crate::mav::dialect::DialectMessage;
+use crate::mav::frame::Frame;
+use crate::mav::mission::{MissionServer, MissionServerConfig, MissionServerEvent, Sender};
+use mavlink::Message;
 use super::geodetic::GeoOrigin;
 use super::params::{ParamTable, ParamType};
 use super::sim::{SimEvent, Simulation, TruthSample};
@@ -207,6 +215,8 @@ pub struct Autopilot {
     home_alt_amsl_m: f64,
     landmarks_enabled: bool,
     mission_raw: Vec<MissionItemRaw>,
+    missions: MissionServer,
+    mission_peer: Option<Dest>,
     mission_complete: bool,
     mission_started: bool,
     out: Vec<(Dest, Out)>,
@@ -244,6 +254,13 @@ impl Autopilot {
             home_alt_amsl_m,
             landmarks_enabled: true,
             mission_raw: Vec::new(),
+            missions: MissionServer::new(MissionServerConfig {
+                sysid: SYSID,
+                compid: COMPID,
+                ardupilot_exact: options.ardupilot_exact,
+                ..MissionServerConfig::default()
+            }),
+            mission_peer: None,
             mission_complete: false,
             mission_started: false,
             out: Vec::new(),
@@ -332,7 +349,11 @@ impl Autopilot {
                     VehicleEvent::ItemReached(seq) => {
                         self.push(Dest::All, apm::MavMessage::MISSION_ITEM_REACHED(apm::MISSION_ITEM_REACHED_DATA { seq }));
                     }
-                    VehicleEvent::CurrentItem(_) => {
+                    VehicleEvent::CurrentItem(seq) => {
+                        // Keep the server's idea of the current item in step; its own
+                        // CurrentChanged echo is dropped (the vehicle is already there).
+                        let _ = self.missions.set_current(seq, apm::MissionState::MISSION_STATE_ACTIVE);
+                        let _ = self.missions.take_events();
                         if let Some(m) = self.message(42) {
                             self.push(Dest::All, m);
                         }
@@ -501,7 +522,9 @@ impl Autopilot {
                     total: n.saturating_sub(1) as u16,
                     mission_state: state,
                     mission_mode: u8::from(v.mode() == FlightMode::Auto),
-                    ..Default::default()
+                    mission_id: self.missions.opaque_id(apm::MavMissionType::MAV_MISSION_TYPE_MISSION),
+                    fence_id: self.missions.opaque_id(apm::MavMissionType::MAV_MISSION_TYPE_FENCE),
+                    rally_points_id: self.missions.opaque_id(apm::MavMissionType::MAV_MISSION_TYPE_RALLY),
                 })
             }
             74 => {
@@ -1144,5 +1167,104 @@ impl Autopilot {
     /// Mission state flags: (started, complete).
     pub fn mission_flags(&self) -> (bool, bool) {
         (self.mission_started, self.mission_complete)
+    }
+
+    /// Handles one received frame (from the peer `dest`); `link_now_s` is the link clock (wall
+    /// seconds in the wiring) used for protocol timeouts, which are about the link, not the flight.
+    pub fn on_frame(&mut self, dest: Dest, frame: &Frame, link_now_s: f64) {
+        let from = (frame.header.sysid, frame.header.compid);
+        match &frame.message {
+            Ok(DialectMessage::Standard(m)) => {
+                self.on_mission_message(dest, from, &DialectMessage::Standard(m.clone()), link_now_s);
+                self.on_message(dest, from, m);
+            }
+            Ok(other) => tracing::debug!(id = frame.header.msg_id, "ignored {}", other.message_name()),
+            Err(why) => {
+                let id = frame.header.msg_id;
+                if id == 75 || id == 76 {
+                    // COMMAND_INT / COMMAND_LONG with a command the dialect does not know: the
+                    // command id is the u16 at payload offset 28, then target system, component
+                    // (MAVLink 2 trims trailing zeros, so pad).
+                    let mut p = frame.payload.clone();
+                    p.resize(p.len().max(33), 0);
+                    let command = u16::from_le_bytes([p[28], p[29]]);
+                    self.on_unknown_command(dest, command, (p[30], p[31]), from);
+                } else {
+                    tracing::info!(id, %why, "undecodable message ignored");
+                }
+            }
+        }
+    }
+
+    /// Feeds the mission server; applies accepted plans and current-item changes to the vehicle.
+    fn on_mission_message(&mut self, dest: Dest, from: (u8, u8), msg: &DialectMessage, link_now_s: f64) {
+        let is_mission = matches!(
+            msg.as_standard(),
+            Some(
+                apm::MavMessage::MISSION_COUNT(_)
+                    | apm::MavMessage::MISSION_ITEM_INT(_)
+                    | apm::MavMessage::MISSION_ITEM(_)
+                    | apm::MavMessage::MISSION_REQUEST_LIST(_)
+                    | apm::MavMessage::MISSION_REQUEST_INT(_)
+                    | apm::MavMessage::MISSION_REQUEST(_)
+                    | apm::MavMessage::MISSION_CLEAR_ALL(_)
+                    | apm::MavMessage::MISSION_SET_CURRENT(_)
+                    | apm::MavMessage::MISSION_ACK(_)
+            )
+        );
+        if !is_mission {
+            return;
+        }
+        self.mission_peer = Some(dest);
+        let replies = self.missions.on_message(Sender::new(from.0, from.1), msg, link_now_s);
+        for r in replies {
+            if let DialectMessage::Standard(m) = r {
+                self.push(dest, m);
+            }
+        }
+        self.apply_mission_events();
+    }
+
+    fn apply_mission_events(&mut self) {
+        for e in self.missions.take_events() {
+            match e {
+                MissionServerEvent::PlanChanged(apm::MavMissionType::MAV_MISSION_TYPE_MISSION) => {
+                    let items: Vec<MissionItemRaw> = self
+                        .missions
+                        .plan(apm::MavMissionType::MAV_MISSION_TYPE_MISSION)
+                        .iter()
+                        .map(|it| MissionItemRaw {
+                            frame: it.frame as u8,
+                            command: it.command as u16,
+                            params: [it.param1, it.param2, it.param3, it.param4],
+                            x: it.x,
+                            y: it.y,
+                            z: it.z,
+                        })
+                        .collect();
+                    tracing::info!(items = items.len(), "mission stored");
+                    self.set_mission(&items);
+                }
+                MissionServerEvent::PlanChanged(t) => tracing::info!(?t, "plan stored (not flown)"),
+                MissionServerEvent::CurrentChanged(seq) => {
+                    let now = self.sim.time_us();
+                    if let Err(e) = self.sim.vehicle.set_mission_current(seq, now) {
+                        tracing::info!(?e, "MISSION_SET_CURRENT refused");
+                    }
+                    self.mission_complete = false;
+                }
+            }
+        }
+    }
+
+    /// Link-clock housekeeping (mission re-requests and time-outs); returns what to send.
+    pub fn tick_link(&mut self, link_now_s: f64) -> Vec<(Dest, Out)> {
+        let dest = self.mission_peer.unwrap_or(Dest::All);
+        for r in self.missions.on_tick(link_now_s) {
+            if let DialectMessage::Standard(m) = r {
+                self.push(dest, m);
+            }
+        }
+        std::mem::take(&mut self.out)
     }
 }

@@ -1,10 +1,15 @@
 //! The SITL emulator (DESIGN §6): simulated world, vehicle and sensors, and its MAVLink wiring.
 //!
 //! The simulation ([`world`], [`vehicle`], [`camera`], [`sim`]) is pure: a virtual clock in
-//! microseconds, every random draw from a seed, no I/O.
+//! microseconds, every random draw from a seed, no I/O. [`autopilot`] is the vehicle's MAVLink
+//! personality (ArduCopter-like), a state machine fed frames and the clock; [`link`] is the thin
+//! tokio wiring (UDP endpoints, pacing, the truth file).
 
+pub mod autopilot;
 pub mod camera;
 pub mod geodetic;
+pub mod link;
+pub mod params;
 pub mod sim;
 pub mod vehicle;
 pub mod world;
@@ -20,6 +25,9 @@ pub enum SitlError {
         /// The operating system's message.
         message: String,
     },
+    /// A link could not be opened or used.
+    #[error("link: {0}")]
+    Link(String),
     /// A world file or world value is invalid.
     #[error("invalid world: {field}: {message}")]
     InvalidWorld {

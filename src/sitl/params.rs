@@ -101,7 +101,7 @@ impl ParamTable {
     /// The parameter called `name` with its index.
     pub fn by_name(&self, name: &str) -> Option<(usize, Param)> {
         let p = *self.params.get(name)?;
-        let i = self.params.range::<str, _>(..name).count();
+        let i = self.params.keys().take_while(|k| k.as_str() < name).count();
         Some((i, p))
     }
 
