@@ -61,8 +61,13 @@ fn parse_speed(s: &str) -> anyhow::Result<Option<f64>> {
     if s == "max" {
         return Ok(None);
     }
-    let v: f64 = s.parse().with_context(|| format!("--speed {s:?} is not a number or \"max\""))?;
-    anyhow::ensure!(v.is_finite() && v >= 0.0, "--speed {v} must be non-negative");
+    let v: f64 = s
+        .parse()
+        .with_context(|| format!("--speed {s:?} is not a number or \"max\""))?;
+    anyhow::ensure!(
+        v.is_finite() && v >= 0.0,
+        "--speed {v} must be non-negative"
+    );
     Ok(if v == 0.0 { None } else { Some(v) })
 }
 
@@ -92,13 +97,16 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         ardupilot_exact: args.ardupilot_exact,
         max_time_s: args.max_time,
     };
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
     let report = rt.block_on(async move {
         let shutdown = CancellationToken::new();
         let stop = shutdown.clone();
         tokio::spawn(async move {
             // Ctrl-C or SIGTERM (how test harnesses stop it): stop at a safe point, flush.
-            let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
             let term_fut = async {
                 match term.as_mut() {
                     Some(t) => {

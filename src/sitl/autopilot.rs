@@ -17,15 +17,15 @@ use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use num_traits::FromPrimitive;
 
 use super::camera::Detection;
-use crate::mav::dialect::DialectMessage;
-use crate::mav::frame::Frame;
-use crate::mav::mission::{MissionServer, MissionServerConfig, MissionServerEvent, Sender};
-use mavlink::Message;
 use super::geodetic::GeoOrigin;
 use super::params::{ParamTable, ParamType};
 use super::sim::{SimEvent, Simulation, TruthSample};
 use super::vehicle::{FlightMode, NavCommand, Refusal, VehicleEvent, VehicleParams};
 use super::world::World;
+use crate::mav::dialect::DialectMessage;
+use crate::mav::frame::Frame;
+use crate::mav::mission::{MissionServer, MissionServerConfig, MissionServerEvent, Sender};
+use mavlink::Message;
 
 /// Our system id.
 pub const SYSID: u8 = 1;
@@ -37,18 +37,18 @@ const FLIGHT_SW_VERSION: u32 = (4 << 24) | (5 << 16) | (7 << 8) | 255;
 
 /// Message ids the autopilot streams, with default rates (Hz).
 pub const STREAMS: [(u32, f64); 13] = [
-    (0, 1.0),    // HEARTBEAT
-    (1, 1.0),    // SYS_STATUS
-    (24, 1.0),   // GPS_RAW_INT
-    (30, 10.0),  // ATTITUDE
-    (32, 5.0),   // LOCAL_POSITION_NED
-    (33, 5.0),   // GLOBAL_POSITION_INT
-    (42, 1.0),   // MISSION_CURRENT
-    (74, 4.0),   // VFR_HUD
-    (108, 30.0), // SIM_STATE (ground truth, the odometry rate)
-    (242, 0.2),  // HOME_POSITION
-    (245, 1.0),  // EXTENDED_SYS_STATE
-    (331, 30.0), // ODOMETRY
+    (0, 1.0),                       // HEARTBEAT
+    (1, 1.0),                       // SYS_STATUS
+    (24, 1.0),                      // GPS_RAW_INT
+    (30, 10.0),                     // ATTITUDE
+    (32, 5.0),                      // LOCAL_POSITION_NED
+    (33, 5.0),                      // GLOBAL_POSITION_INT
+    (42, 1.0),                      // MISSION_CURRENT
+    (74, 4.0),                      // VFR_HUD
+    (108, 30.0),                    // SIM_STATE (ground truth, the odometry rate)
+    (242, 0.2),                     // HOME_POSITION
+    (245, 1.0),                     // EXTENDED_SYS_STATE
+    (331, 30.0),                    // ODOMETRY
     (LANDMARK_OBSERVATION_ID, 0.0), // event-driven (one per detection); 0 = not periodic
 ];
 
@@ -289,7 +289,11 @@ impl Autopilot {
 
     /// The earliest virtual time at which a periodic message is due.
     pub fn next_due_us(&self) -> u64 {
-        self.streams.values().map(|s| s.next_us).min().unwrap_or(u64::MAX)
+        self.streams
+            .values()
+            .map(|s| s.next_us)
+            .min()
+            .unwrap_or(u64::MAX)
     }
 
     fn push(&mut self, dest: Dest, m: apm::MavMessage) {
@@ -301,10 +305,16 @@ impl Autopilot {
     pub fn advance_to(&mut self, t_us: u64) -> (Vec<(Dest, Out)>, Vec<TruthSample>) {
         let mut truths = Vec::new();
         // Step in slices that end at stream due times, so every sample sees its own instant.
+        let mut first = true;
         loop {
             let now = self.sim.time_us();
+            if !first && now + super::sim::PHYSICS_DT_US > t_us {
+                break;
+            }
+            first = false;
             let due = self.next_due_us();
-            let target = due.max(now).min(t_us);
+            // At least one physics step per slice (due times need not be multiples of it).
+            let target = due.max(now + super::sim::PHYSICS_DT_US).min(t_us);
             let events = self.sim.advance_to(target);
             self.handle_events(events);
             let now = self.sim.time_us();
@@ -325,9 +335,6 @@ impl Autopilot {
                     self.push(Dest::All, m);
                 }
             }
-            if now + super::sim::PHYSICS_DT_US > t_us {
-                break;
-            }
         }
         (std::mem::take(&mut self.out), truths)
     }
@@ -347,12 +354,19 @@ impl Autopilot {
                 }
                 SimEvent::Vehicle(v) => match v {
                     VehicleEvent::ItemReached(seq) => {
-                        self.push(Dest::All, apm::MavMessage::MISSION_ITEM_REACHED(apm::MISSION_ITEM_REACHED_DATA { seq }));
+                        self.push(
+                            Dest::All,
+                            apm::MavMessage::MISSION_ITEM_REACHED(apm::MISSION_ITEM_REACHED_DATA {
+                                seq,
+                            }),
+                        );
                     }
                     VehicleEvent::CurrentItem(seq) => {
                         // Keep the server's idea of the current item in step; its own
                         // CurrentChanged echo is dropped (the vehicle is already there).
-                        let _ = self.missions.set_current(seq, apm::MissionState::MISSION_STATE_ACTIVE);
+                        let _ = self
+                            .missions
+                            .set_current(seq, apm::MissionState::MISSION_STATE_ACTIVE);
                         let _ = self.missions.take_events();
                         if let Some(m) = self.message(42) {
                             self.push(Dest::All, m);
@@ -381,7 +395,8 @@ impl Autopilot {
     /// Sends a STATUSTEXT to everyone (cut to 50 characters).
     pub fn status_text(&mut self, severity: u8, s: &str) {
         tracing::info!(severity, text = s, "statustext");
-        let severity = apm::MavSeverity::from_u8(severity).unwrap_or(apm::MavSeverity::MAV_SEVERITY_INFO);
+        let severity =
+            apm::MavSeverity::from_u8(severity).unwrap_or(apm::MavSeverity::MAV_SEVERITY_INFO);
         self.push(
             Dest::All,
             apm::MavMessage::STATUSTEXT(apm::STATUSTEXT_DATA {
@@ -411,7 +426,14 @@ impl Autopilot {
                 let mode = v.mode();
                 let mut base = apm::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                     | apm::MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
-                if matches!(mode, FlightMode::Auto | FlightMode::Guided | FlightMode::Loiter | FlightMode::Rtl | FlightMode::Brake) {
+                if matches!(
+                    mode,
+                    FlightMode::Auto
+                        | FlightMode::Guided
+                        | FlightMode::Loiter
+                        | FlightMode::Rtl
+                        | FlightMode::Brake
+                ) {
                     base |= apm::MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
                 }
                 if v.armed() {
@@ -422,7 +444,11 @@ impl Autopilot {
                     mavtype: apm::MavType::MAV_TYPE_QUADROTOR,
                     autopilot: apm::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
                     base_mode: base,
-                    system_status: if v.armed() { apm::MavState::MAV_STATE_ACTIVE } else { apm::MavState::MAV_STATE_STANDBY },
+                    system_status: if v.armed() {
+                        apm::MavState::MAV_STATE_ACTIVE
+                    } else {
+                        apm::MavState::MAV_STATE_STANDBY
+                    },
                     mavlink_version: 3,
                 })
             }
@@ -491,7 +517,9 @@ impl Autopilot {
                 let (lat, lon, alt) = self.origin.to_geodetic(&nav.p_nav);
                 let vel = ned(&nav.v_nav);
                 let rel = nav.p_nav.z - self.home_world().z;
-                let hdg = (yaw_ned(nav.yaw_rad).to_degrees().rem_euclid(360.0) * 100.0).round() as u16 % 36000;
+                let hdg = (yaw_ned(nav.yaw_rad).to_degrees().rem_euclid(360.0) * 100.0).round()
+                    as u16
+                    % 36000;
                 apm::MavMessage::GLOBAL_POSITION_INT(apm::GLOBAL_POSITION_INT_DATA {
                     time_boot_ms: t_ms,
                     lat: deg_e7(lat),
@@ -522,9 +550,15 @@ impl Autopilot {
                     total: n.saturating_sub(1) as u16,
                     mission_state: state,
                     mission_mode: u8::from(v.mode() == FlightMode::Auto),
-                    mission_id: self.missions.opaque_id(apm::MavMissionType::MAV_MISSION_TYPE_MISSION),
-                    fence_id: self.missions.opaque_id(apm::MavMissionType::MAV_MISSION_TYPE_FENCE),
-                    rally_points_id: self.missions.opaque_id(apm::MavMissionType::MAV_MISSION_TYPE_RALLY),
+                    mission_id: self
+                        .missions
+                        .opaque_id(apm::MavMissionType::MAV_MISSION_TYPE_MISSION),
+                    fence_id: self
+                        .missions
+                        .opaque_id(apm::MavMissionType::MAV_MISSION_TYPE_FENCE),
+                    rally_points_id: self
+                        .missions
+                        .opaque_id(apm::MavMissionType::MAV_MISSION_TYPE_RALLY),
                 })
             }
             74 => {
@@ -534,7 +568,8 @@ impl Autopilot {
                     groundspeed: nav.v_nav.xy().norm() as f32,
                     alt: alt as f32,
                     climb: nav.v_nav.z as f32,
-                    heading: yaw_ned(nav.yaw_rad).to_degrees().rem_euclid(360.0).round() as i16 % 360,
+                    heading: yaw_ned(nav.yaw_rad).to_degrees().rem_euclid(360.0).round() as i16
+                        % 360,
                     throttle: if v.armed() && !v.landed() { 50 } else { 0 },
                 })
             }
@@ -591,7 +626,9 @@ impl Autopilot {
             245 => {
                 let landed = if v.landed() {
                     apm::MavLandedState::MAV_LANDED_STATE_ON_GROUND
-                } else if matches!(v.mode(), FlightMode::Land) || nav.v_nav.z < -0.3 && v.mode() == FlightMode::Rtl {
+                } else if matches!(v.mode(), FlightMode::Land)
+                    || nav.v_nav.z < -0.3 && v.mode() == FlightMode::Rtl
+                {
                     apm::MavLandedState::MAV_LANDED_STATE_LANDING
                 } else {
                     apm::MavLandedState::MAV_LANDED_STATE_IN_AIR
@@ -655,7 +692,14 @@ impl Autopilot {
         let mut cov = [0f32; 21];
         // Upper triangle of the 6×6 (x y z roll pitch yaw), row-major: diagonal indices.
         let diag = [0usize, 6, 11, 15, 18, 20];
-        let vals = [nav.var_xy_m2, nav.var_xy_m2, nav.var_z_m2, 1e-4, 1e-4, nav.var_yaw_rad2];
+        let vals = [
+            nav.var_xy_m2,
+            nav.var_xy_m2,
+            nav.var_z_m2,
+            1e-4,
+            1e-4,
+            nav.var_yaw_rad2,
+        ];
         for (i, v) in diag.iter().zip(vals) {
             cov[*i] = v.max(1e-6) as f32;
         }
@@ -705,7 +749,13 @@ impl Autopilot {
     }
 
     /// A COMMAND_LONG/COMMAND_INT whose command id the dialect does not know: NACK it.
-    pub fn on_unknown_command(&mut self, dest: Dest, command: u16, target: (u8, u8), from: (u8, u8)) {
+    pub fn on_unknown_command(
+        &mut self,
+        dest: Dest,
+        command: u16,
+        target: (u8, u8),
+        from: (u8, u8),
+    ) {
         if !Self::for_us(target.0, target.1) {
             return;
         }
@@ -730,8 +780,15 @@ impl Autopilot {
                 if !Self::for_us(c.target_system, c.target_component) {
                     return;
                 }
-                let p = [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7].map(f64::from);
-                let global = (f64::from(c.param5), f64::from(c.param6), f64::from(c.param7));
+                let p = [
+                    c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7,
+                ]
+                .map(f64::from);
+                let global = (
+                    f64::from(c.param5),
+                    f64::from(c.param6),
+                    f64::from(c.param7),
+                );
                 let r = self.command(dest, c.command, p, Some(global), false, now);
                 self.ack(dest, c.command, r, from.0, from.1);
             }
@@ -750,7 +807,8 @@ impl Autopilot {
                 ];
                 let relative = matches!(
                     c.frame,
-                    apm::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT | apm::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+                    apm::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+                        | apm::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
                 );
                 let r = self.command(dest, c.command, p, Some((p[4], p[5], p[6])), relative, now);
                 self.ack(dest, c.command, r, from.0, from.1);
@@ -783,11 +841,15 @@ impl Autopilot {
                 let index = if p.param_index >= 0 {
                     Some(p.param_index as usize)
                 } else {
-                    self.params.by_name(p.param_id.to_str().unwrap_or("")).map(|(i, _)| i)
+                    self.params
+                        .by_name(p.param_id.to_str().unwrap_or(""))
+                        .map(|(i, _)| i)
                 };
                 match index.and_then(|i| self.param_value(i)) {
                     Some(m) => self.push(dest, m),
-                    None => tracing::info!(index = p.param_index, name = ?p.param_id.to_str(), "PARAM_REQUEST_READ: no such parameter"),
+                    None => {
+                        tracing::info!(index = p.param_index, name = ?p.param_id.to_str(), "PARAM_REQUEST_READ: no such parameter")
+                    }
                 }
             }
             M::PARAM_SET(p) => {
@@ -804,7 +866,9 @@ impl Autopilot {
                             self.push(Dest::All, m);
                         }
                     }
-                    None => tracing::info!(%name, value = p.param_value, "PARAM_SET ignored: unknown parameter or bad value"),
+                    None => {
+                        tracing::info!(%name, value = p.param_value, "PARAM_SET ignored: unknown parameter or bad value")
+                    }
                 }
             }
             M::SET_POSITION_TARGET_LOCAL_NED(t) => {
@@ -847,7 +911,11 @@ impl Autopilot {
     pub fn set_mission(&mut self, items: &[MissionItemRaw]) {
         self.mission_raw = items.to_vec();
         let home = self.home_world();
-        let cmds: Vec<NavCommand> = items.iter().enumerate().map(|(i, it)| self.nav_command(i, it, home)).collect();
+        let cmds: Vec<NavCommand> = items
+            .iter()
+            .enumerate()
+            .map(|(i, it)| self.nav_command(i, it, home))
+            .collect();
         self.mission_complete = false;
         let now = self.sim.time_us();
         self.sim.vehicle.set_mission(cmds, now);
@@ -926,7 +994,11 @@ impl Autopilot {
         }))
     }
 
-    fn position_target_local(&mut self, t: &apm::SET_POSITION_TARGET_LOCAL_NED_DATA, now: u64) -> Result<(), Refusal> {
+    fn position_target_local(
+        &mut self,
+        t: &apm::SET_POSITION_TARGET_LOCAL_NED_DATA,
+        now: u64,
+    ) -> Result<(), Refusal> {
         let mask = t.type_mask.bits();
         let use_pos = mask & 0b111 == 0;
         let use_vel = mask & 0b111_000 == 0;
@@ -946,23 +1018,37 @@ impl Autopilot {
             let target = match t.coordinate_frame {
                 F::MAV_FRAME_LOCAL_NED => d,
                 F::MAV_FRAME_LOCAL_OFFSET_NED => p_nav + d,
-                F::MAV_FRAME_BODY_OFFSET_NED | F::MAV_FRAME_BODY_NED | F::MAV_FRAME_BODY_FRD => p_nav + body(d),
-                f => return Err(Refusal::Failed(format!("position target frame {f:?} unsupported"))),
+                F::MAV_FRAME_BODY_OFFSET_NED | F::MAV_FRAME_BODY_NED | F::MAV_FRAME_BODY_FRD => {
+                    p_nav + body(d)
+                }
+                f => {
+                    return Err(Refusal::Failed(format!(
+                        "position target frame {f:?} unsupported"
+                    )));
+                }
             };
             self.sim.vehicle.guided_position(target, yaw)
         } else if use_vel {
             let d = enu(f64::from(t.vx), f64::from(t.vy), f64::from(t.vz));
             let v = match t.coordinate_frame {
-                F::MAV_FRAME_BODY_OFFSET_NED | F::MAV_FRAME_BODY_NED | F::MAV_FRAME_BODY_FRD => body(d),
+                F::MAV_FRAME_BODY_OFFSET_NED | F::MAV_FRAME_BODY_NED | F::MAV_FRAME_BODY_FRD => {
+                    body(d)
+                }
                 _ => d,
             };
             self.sim.vehicle.guided_velocity(v, yaw, now)
         } else {
-            Err(Refusal::Failed(format!("type_mask {mask:#x}: neither position nor velocity")))
+            Err(Refusal::Failed(format!(
+                "type_mask {mask:#x}: neither position nor velocity"
+            )))
         }
     }
 
-    fn position_target_global(&mut self, t: &apm::SET_POSITION_TARGET_GLOBAL_INT_DATA, now: u64) -> Result<(), Refusal> {
+    fn position_target_global(
+        &mut self,
+        t: &apm::SET_POSITION_TARGET_GLOBAL_INT_DATA,
+        now: u64,
+    ) -> Result<(), Refusal> {
         let mask = t.type_mask.bits();
         let yaw = (mask & 1024 == 0).then(|| std::f64::consts::FRAC_PI_2 - f64::from(t.yaw));
         if mask & 0b111 == 0 {
@@ -970,12 +1056,16 @@ impl Autopilot {
             let lon = f64::from(t.lon_int) * 1e-7;
             let z = self.alt_to_z(f64::from(t.alt), t.coordinate_frame);
             let xy = self.origin.to_enu(lat, lon, 0.0);
-            self.sim.vehicle.guided_position(Vector3::new(xy.x, xy.y, z), yaw)
+            self.sim
+                .vehicle
+                .guided_position(Vector3::new(xy.x, xy.y, z), yaw)
         } else if mask & 0b111_000 == 0 {
             let v = enu(f64::from(t.vx), f64::from(t.vy), f64::from(t.vz));
             self.sim.vehicle.guided_velocity(v, yaw, now)
         } else {
-            Err(Refusal::Failed(format!("type_mask {mask:#x}: neither position nor velocity")))
+            Err(Refusal::Failed(format!(
+                "type_mask {mask:#x}: neither position nor velocity"
+            )))
         }
     }
 
@@ -1014,9 +1104,19 @@ impl Autopilot {
             self.streams.remove(&id);
             return Ok(());
         }
-        let us = if interval_us == 0.0 { 1e6 / default_hz } else { interval_us.max(1000.0) };
+        let us = if interval_us == 0.0 {
+            1e6 / default_hz
+        } else {
+            interval_us.max(1000.0)
+        };
         let us = us.round() as u64;
-        self.streams.insert(id, Stream { interval_us: us, next_us: now + us });
+        self.streams.insert(
+            id,
+            Stream {
+                interval_us: us,
+                next_us: now + us,
+            },
+        );
         Ok(())
     }
 
@@ -1072,7 +1172,11 @@ impl Autopilot {
             C::MAV_CMD_NAV_LAND => v.set_mode(FlightMode::Land, now),
             C::MAV_CMD_NAV_RETURN_TO_LAUNCH => v.set_mode(FlightMode::Rtl, now),
             C::MAV_CMD_MISSION_START => {
-                let first = if p[0].is_finite() && p[0] >= 0.0 && p[0] < 65535.0 { p[0] as u16 } else { 0 };
+                let first = if p[0].is_finite() && p[0] >= 0.0 && p[0] < 65535.0 {
+                    p[0] as u16
+                } else {
+                    0
+                };
                 let r = v.start_mission(first, now);
                 if r.is_ok() {
                     self.mission_started = true;
@@ -1099,7 +1203,11 @@ impl Autopilot {
                     v.set_home(h);
                     Ok(())
                 } else if let Some((lat, lon, alt)) = global {
-                    if lat.abs() <= 90.0 && lon.abs() <= 180.0 && alt.is_finite() && !(lat == 0.0 && lon == 0.0) {
+                    if lat.abs() <= 90.0
+                        && lon.abs() <= 180.0
+                        && alt.is_finite()
+                        && !(lat == 0.0 && lon == 0.0)
+                    {
                         let mut h = self.origin.to_enu(lat, lon, alt);
                         if relative {
                             h.z = self.sim.vehicle.home_nav().z + alt;
@@ -1114,11 +1222,17 @@ impl Autopilot {
                 }
             }
             C::MAV_CMD_DO_REPOSITION => match global {
-                Some((lat, lon, alt)) if lat.abs() <= 90.0 && lon.abs() <= 180.0 && !(lat == 0.0 && lon == 0.0) => {
+                Some((lat, lon, alt))
+                    if lat.abs() <= 90.0 && lon.abs() <= 180.0 && !(lat == 0.0 && lon == 0.0) =>
+                {
                     let xy = self.origin.to_enu(lat, lon, 0.0);
                     // Altitude above home (ArduPilot's usual frame for reposition).
                     let _ = relative;
-                    let z = if alt.is_finite() { self.home_world().z + alt } else { self.sim.vehicle.state.p_nav.z };
+                    let z = if alt.is_finite() {
+                        self.home_world().z + alt
+                    } else {
+                        self.sim.vehicle.state.p_nav.z
+                    };
                     let v = &mut self.sim.vehicle;
                     if v.mode() != FlightMode::Guided {
                         let _ = v.set_mode(FlightMode::Guided, now);
@@ -1175,10 +1289,17 @@ impl Autopilot {
         let from = (frame.header.sysid, frame.header.compid);
         match &frame.message {
             Ok(DialectMessage::Standard(m)) => {
-                self.on_mission_message(dest, from, &DialectMessage::Standard(m.clone()), link_now_s);
+                self.on_mission_message(
+                    dest,
+                    from,
+                    &DialectMessage::Standard(m.clone()),
+                    link_now_s,
+                );
                 self.on_message(dest, from, m);
             }
-            Ok(other) => tracing::debug!(id = frame.header.msg_id, "ignored {}", other.message_name()),
+            Ok(other) => {
+                tracing::debug!(id = frame.header.msg_id, "ignored {}", other.message_name())
+            }
             Err(why) => {
                 let id = frame.header.msg_id;
                 if id == 75 || id == 76 {
@@ -1197,7 +1318,13 @@ impl Autopilot {
     }
 
     /// Feeds the mission server; applies accepted plans and current-item changes to the vehicle.
-    fn on_mission_message(&mut self, dest: Dest, from: (u8, u8), msg: &DialectMessage, link_now_s: f64) {
+    fn on_mission_message(
+        &mut self,
+        dest: Dest,
+        from: (u8, u8),
+        msg: &DialectMessage,
+        link_now_s: f64,
+    ) {
         let is_mission = matches!(
             msg.as_standard(),
             Some(
@@ -1216,7 +1343,9 @@ impl Autopilot {
             return;
         }
         self.mission_peer = Some(dest);
-        let replies = self.missions.on_message(Sender::new(from.0, from.1), msg, link_now_s);
+        let replies = self
+            .missions
+            .on_message(Sender::new(from.0, from.1), msg, link_now_s);
         for r in replies {
             if let DialectMessage::Standard(m) = r {
                 self.push(dest, m);

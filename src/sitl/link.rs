@@ -15,7 +15,8 @@ use super::camera::Detection;
 use super::sim::TruthSample;
 use super::world::World;
 use crate::mav::dialect::{
-    self, DialectMessage, LANDMARK_OBSERVATION_DATA, LandmarkObservationFrame, MavCmd, MavMessage, MavResult,
+    self, DialectMessage, LANDMARK_OBSERVATION_DATA, LandmarkObservationFrame, MavCmd, MavMessage,
+    MavResult,
 };
 use crate::mav::frame::{DecodeEvent, FrameEncoder, crc_x25};
 use crate::mav::transport::{Endpoint, PeerId, UdpLink};
@@ -83,7 +84,12 @@ pub fn landmark_message(d: &Detection) -> DialectMessage {
 
 /// A COMMAND_ACK frame for a command id the dialect cannot express: a typed ACK is encoded,
 /// then its command field (payload bytes 0–1) is replaced and the checksum recomputed.
-pub fn raw_command_ack(enc: &mut FrameEncoder, command: u16, result: u8, target: (u8, u8)) -> Option<Vec<u8>> {
+pub fn raw_command_ack(
+    enc: &mut FrameEncoder,
+    command: u16,
+    result: u8,
+    target: (u8, u8),
+) -> Option<Vec<u8>> {
     let msg: DialectMessage = MavMessage::COMMAND_ACK(dialect::COMMAND_ACK_DATA {
         command: MavCmd::MAV_CMD_NAV_WAYPOINT,
         result: MavResult::MAV_RESULT_UNSUPPORTED,
@@ -154,10 +160,15 @@ impl Links {
                 target_component,
             } => {
                 let Dest::Peer(i) = dest else { return };
-                let Some(&(link, PeerId::Udp(addr))) = self.peers.get(i) else { return };
-                if let Some(bytes) =
-                    raw_command_ack(&mut self.raw_encoder, *command, *result, (*target_system, *target_component))
-                    && self.links[link].send_raw(addr, &bytes)
+                let Some(&(link, PeerId::Udp(addr))) = self.peers.get(i) else {
+                    return;
+                };
+                if let Some(bytes) = raw_command_ack(
+                    &mut self.raw_encoder,
+                    *command,
+                    *result,
+                    (*target_system, *target_component),
+                ) && self.links[link].send_raw(addr, &bytes)
                 {
                     self.frames_out += 1;
                 }
@@ -186,7 +197,10 @@ impl Links {
     }
 }
 
-async fn recv_on(links: &mut [UdpLink], i: usize) -> Option<Result<crate::mav::transport::Incoming, crate::mav::transport::TransportError>> {
+async fn recv_on(
+    links: &mut [UdpLink],
+    i: usize,
+) -> Option<Result<crate::mav::transport::Incoming, crate::mav::transport::TransportError>> {
     match links.get_mut(i) {
         Some(l) => Some(l.recv().await),
         None => std::future::pending().await,
@@ -227,19 +241,26 @@ pub async fn run(config: SitlConfig, shutdown: CancellationToken) -> Result<RunR
         links.links.push(l);
     }
     let mut truth_file = match &config.truth {
-        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(|e| SitlError::Io {
-            path: p.display().to_string(),
-            message: e.to_string(),
-        })?)),
+        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(
+            |e| SitlError::Io {
+                path: p.display().to_string(),
+                message: e.to_string(),
+            },
+        )?)),
         None => None,
     };
-    let max_us = config.max_time_s.map(|s| (s * 1e6) as u64).unwrap_or(u64::MAX);
+    let max_us = config
+        .max_time_s
+        .map(|s| (s * 1e6) as u64)
+        .unwrap_or(u64::MAX);
     let start = Instant::now();
     let mut paced_origin_us = 0u64;
     let mut paced_origin_wall = start;
     loop {
         let target_us = match speed {
-            Some(s) => paced_origin_us + (paced_origin_wall.elapsed().as_secs_f64() * s * 1e6) as u64,
+            Some(s) => {
+                paced_origin_us + (paced_origin_wall.elapsed().as_secs_f64() * s * 1e6) as u64
+            }
             None => ap.time_us() + 10_000,
         }
         .min(max_us);
@@ -263,11 +284,12 @@ pub async fn run(config: SitlConfig, shutdown: CancellationToken) -> Result<RunR
             Some(_) => Duration::from_millis(1),
             None => Duration::ZERO,
         };
+        let (first, rest) = links.links.split_at_mut(1);
         let received = tokio::select! {
             biased;
             _ = shutdown.cancelled() => break,
-            r = recv_on(&mut links.links, 0) => r.map(|r| (0usize, r)),
-            r = recv_on(&mut links.links, 1) => r.map(|r| (1usize, r)),
+            r = recv_on(first, 0) => r.map(|r| (0usize, r)),
+            r = recv_on(rest, 0) => r.map(|r| (1usize, r)),
             _ = tokio::time::sleep(wait) => None,
         };
         if let Some((li, r)) = received {
@@ -281,9 +303,19 @@ pub async fn run(config: SitlConfig, shutdown: CancellationToken) -> Result<RunR
                                 links.frames_in += 1;
                                 ap.on_frame(dest, &f, now_s);
                             }
-                            DecodeEvent::Skipped { reason, len, msg_id } => {
+                            DecodeEvent::Skipped {
+                                reason,
+                                len,
+                                msg_id,
+                            } => {
                                 links.skipped_in += 1;
-                                tracing::info!(?reason, len, ?msg_id, "dropped bytes from {}", incoming.peer);
+                                tracing::info!(
+                                    ?reason,
+                                    len,
+                                    ?msg_id,
+                                    "dropped bytes from {}",
+                                    incoming.peer
+                                );
                             }
                         }
                     }
@@ -300,7 +332,8 @@ pub async fn run(config: SitlConfig, shutdown: CancellationToken) -> Result<RunR
         // Keep pacing exact after long stalls: never try to catch up more than 0.5 s of virtual
         // time at once (a suspended process should not fly a minute in one step).
         if let Some(s) = speed {
-            let behind = paced_origin_us + (paced_origin_wall.elapsed().as_secs_f64() * s * 1e6) as u64;
+            let behind =
+                paced_origin_us + (paced_origin_wall.elapsed().as_secs_f64() * s * 1e6) as u64;
             if behind > ap.time_us() + 500_000 {
                 paced_origin_us = ap.time_us();
                 paced_origin_wall = Instant::now();

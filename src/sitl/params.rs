@@ -113,7 +113,11 @@ impl ParamTable {
         }
         let (i, _) = self.by_name(name)?;
         let p = self.params.get_mut(name)?;
-        p.value = if p.kind == ParamType::Real32 { value } else { value.round() };
+        p.value = if p.kind == ParamType::Real32 {
+            value
+        } else {
+            value.round()
+        };
         Some(i)
     }
 
