@@ -55,6 +55,10 @@ pub struct SitlArgs {
     /// Stop after this much virtual time (s).
     #[arg(long)]
     max_time: Option<f64>,
+    /// No links: fly the thesis route (SLAM leg, then T2) in-process as fast as possible, framing
+    /// every message, and print the speed factor.
+    #[arg(long)]
+    bench: bool,
 }
 
 fn parse_speed(s: &str) -> anyhow::Result<Option<f64>> {
@@ -81,6 +85,24 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         .try_init();
     let world = World::from_spec(&args.world).with_context(|| format!("--world {}", args.world))?;
     let speed = parse_speed(&args.speed)?;
+    if args.bench {
+        let seed = args.seed.unwrap_or(world.seed);
+        let r = sightline::sitl::bench::run(&world, seed, args.max_time.unwrap_or(3600.0));
+        println!(
+            "sitl bench {}: {:.1} s virtual in {:.3} s wall = {:.0}x real time; {} frames ({} kB), \
+             {} detections, items reached {:?}, final drift {:.2} m",
+            world.name,
+            r.virtual_s,
+            r.wall_s,
+            r.virtual_s / r.wall_s.max(1e-9),
+            r.frames,
+            r.bytes / 1000,
+            r.detections,
+            r.reached,
+            r.final_drift_m
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
     let mut endpoints = vec![args.gcs.parse::<Endpoint>().context("--gcs")?];
     if args.companion != "none" {
         endpoints.push(args.companion.parse::<Endpoint>().context("--companion")?);

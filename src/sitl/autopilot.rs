@@ -627,7 +627,7 @@ impl Autopilot {
                 let landed = if v.landed() {
                     apm::MavLandedState::MAV_LANDED_STATE_ON_GROUND
                 } else if matches!(v.mode(), FlightMode::Land)
-                    || nav.v_nav.z < -0.3 && v.mode() == FlightMode::Rtl
+                    || (nav.v_nav.z < -0.3 && v.mode() == FlightMode::Rtl)
                 {
                     apm::MavLandedState::MAV_LANDED_STATE_LANDING
                 } else {
@@ -730,16 +730,34 @@ impl Autopilot {
     }
 
     fn ack(&mut self, dest: Dest, command: apm::MavCmd, result: apm::MavResult, sys: u8, comp: u8) {
-        self.push(
-            dest,
-            apm::MavMessage::COMMAND_ACK(apm::COMMAND_ACK_DATA {
-                command,
-                result,
-                progress: 0,
-                result_param2: 0,
-                target_system: sys,
-                target_component: comp,
-            }),
+        let at = self.out.len();
+        self.ack_at(at, dest, command, result, sys, comp);
+    }
+
+    /// Queues a COMMAND_ACK at position `at`: before whatever the command itself produced (a
+    /// requested message follows its ACK, as on ArduPilot).
+    fn ack_at(
+        &mut self,
+        at: usize,
+        dest: Dest,
+        command: apm::MavCmd,
+        result: apm::MavResult,
+        sys: u8,
+        comp: u8,
+    ) {
+        self.out.insert(
+            at.min(self.out.len()),
+            (
+                dest,
+                Out::Msg(apm::MavMessage::COMMAND_ACK(apm::COMMAND_ACK_DATA {
+                    command,
+                    result,
+                    progress: 0,
+                    result_param2: 0,
+                    target_system: sys,
+                    target_component: comp,
+                })),
+            ),
         );
     }
 
@@ -789,8 +807,9 @@ impl Autopilot {
                     f64::from(c.param6),
                     f64::from(c.param7),
                 );
+                let before = self.out.len();
                 let r = self.command(dest, c.command, p, Some(global), false, now);
-                self.ack(dest, c.command, r, from.0, from.1);
+                self.ack_at(before, dest, c.command, r, from.0, from.1);
             }
             M::COMMAND_INT(c) => {
                 if !Self::for_us(c.target_system, c.target_component) {
@@ -810,8 +829,9 @@ impl Autopilot {
                     apm::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
                         | apm::MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
                 );
+                let before = self.out.len();
                 let r = self.command(dest, c.command, p, Some((p[4], p[5], p[6])), relative, now);
-                self.ack(dest, c.command, r, from.0, from.1);
+                self.ack_at(before, dest, c.command, r, from.0, from.1);
             }
             M::SET_MODE(m) => {
                 if m.target_system != SYSID && m.target_system != 0 {

@@ -6,6 +6,7 @@
 //! tokio wiring (UDP endpoints, pacing, the truth file).
 
 pub mod autopilot;
+pub mod bench;
 pub mod camera;
 pub mod geodetic;
 pub mod link;

@@ -551,12 +551,13 @@ impl Vehicle {
 
     /// DO_SET_MISSION_CURRENT.
     pub fn set_mission_current(&mut self, seq: u16, now_us: u64) -> Result<(), Refusal> {
-        if usize::from(seq) >= self.mission.len() {
+        if usize::from(seq) >= self.mission.len() || self.mission.len() < 2 {
             return Err(Refusal::Failed(format!(
                 "Mission item {seq} does not exist"
             )));
         }
-        self.mission_current = seq.max(1).min(self.mission.len() as u16 - 1);
+        // Item 0 is home: "current 0" means the first real item, as on ArduPilot.
+        self.mission_current = seq.max(1);
         self.events
             .push(VehicleEvent::CurrentItem(self.mission_current));
         if self.mode == FlightMode::Auto {
@@ -737,6 +738,11 @@ impl Vehicle {
 
     fn on_touchdown(&mut self, now_us: u64) {
         let landing = matches!(self.target, Target::Land { .. });
+        // The LAND item completes before the motors stop, so MISSION_ITEM_REACHED precedes the
+        // disarmed heartbeat.
+        if self.mode == FlightMode::Auto && landing && self.auto_phase != AutoPhase::Done {
+            self.item_done(now_us);
+        }
         if landing && self.armed {
             self.armed = false;
             self.events.push(VehicleEvent::Disarmed);
@@ -744,9 +750,6 @@ impl Vehicle {
         }
         if self.mode == FlightMode::Rtl {
             self.rtl_phase = RtlPhase::Climb;
-        }
-        if self.mode == FlightMode::Auto && landing && self.auto_phase != AutoPhase::Done {
-            self.item_done(now_us);
         }
         let p = self.state.p_nav;
         self.target = Target::Hold { p, yaw: None };
@@ -778,7 +781,7 @@ impl Vehicle {
             self.hold_here();
         }
         if self.mode == FlightMode::Rtl
-            || matches!(self.auto_phase, AutoPhase::Rtl(_)) && self.mode == FlightMode::Auto
+            || (matches!(self.auto_phase, AutoPhase::Rtl(_)) && self.mode == FlightMode::Auto)
         {
             self.update_rtl();
             return;
@@ -818,10 +821,10 @@ impl Vehicle {
                             }
                         }
                     }
-                    (Some(NavCommand::Land { .. }), Target::Goto { p: t, .. }) => {
-                        if (t.xy() - p.xy()).norm() <= 1.0 {
-                            self.target = Target::Land { xy: t.xy() };
-                        }
+                    (Some(NavCommand::Land { .. }), Target::Goto { p: t, .. })
+                        if (t.xy() - p.xy()).norm() <= 1.0 =>
+                    {
+                        self.target = Target::Land { xy: t.xy() };
                     }
                     _ => {}
                 }
