@@ -178,14 +178,29 @@ def origin(m, timeout=5.0):
     return o.latitude * 1e-7, o.longitude * 1e-7, o.altitude * 1e-3
 
 
-def enu_to_latlon(org, east_m, north_m):
-    """Local ENU metres → (lat, lon) degrees around ``org`` (ArduPilot's flat-earth scaling)."""
+def metres_per_degree(lat_deg):
+    """(m per degree of latitude, of longitude) at ``lat_deg``: WGS-84 radii of curvature, the
+    local chart the vehicle and the sightline companion both use."""
     import math
 
-    m_per_deg = 0.011131884502145034 * 1e7
-    lat = org[0] + north_m / m_per_deg
-    lon = org[1] + east_m / (m_per_deg * max(math.cos(math.radians(org[0])), 0.01))
-    return lat, lon
+    a, e2 = 6378137.0, 6.69437999014e-3
+    phi = math.radians(lat_deg)
+    s = 1.0 - e2 * math.sin(phi) ** 2
+    r_meridian = a * (1.0 - e2) / s**1.5
+    r_normal = a / math.sqrt(s)
+    return math.radians(1.0) * r_meridian, math.radians(1.0) * r_normal * math.cos(phi)
+
+
+def enu_to_latlon(org, east_m, north_m):
+    """Local ENU metres → (lat, lon) degrees around ``org``."""
+    m_lat, m_lon = metres_per_degree(org[0])
+    return org[0] + north_m / m_lat, org[1] + east_m / m_lon
+
+
+def latlon_to_enu(org, lat, lon):
+    """(lat, lon) degrees → local (east, north) metres around ``org``."""
+    m_lat, m_lon = metres_per_degree(org[0])
+    return (lon - org[1]) * m_lon, (lat - org[0]) * m_lat
 
 
 def write_wpl(path, org, points_enu, alt_m, home_alt_amsl):

@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 
 use mavlink::dialects::ardupilotmega as apm;
 use mavlink::types::CharArray;
-use nalgebra::{UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Matrix6, Rotation3, UnitQuaternion, Vector2, Vector3, Vector6};
 use num_traits::FromPrimitive;
 
 use super::camera::Detection;
@@ -22,6 +22,7 @@ use super::params::{ParamTable, ParamType};
 use super::sim::{SimEvent, Simulation, TruthSample};
 use super::vehicle::{FlightMode, NavCommand, Refusal, VehicleEvent, VehicleParams};
 use super::world::World;
+use crate::mav::adapter::{OdometryQuality, OdometrySample, odometry_to_mavlink};
 use crate::mav::dialect::DialectMessage;
 use crate::mav::frame::Frame;
 use crate::mav::mission::{MissionServer, MissionServerConfig, MissionServerEvent, Sender};
@@ -681,52 +682,34 @@ impl Autopilot {
     /// BODY_FRD, pose covariance from the accumulated odometry variance, estimator VIO.
     fn odometry(&self) -> apm::MavMessage {
         let nav = self.sim.nav();
-        let p = ned(&nav.p_nav);
-        let yaw = yaw_ned(nav.yaw_rad);
-        let q = UnitQuaternion::from_euler_angles(nav.roll_rad, nav.pitch_rad, yaw);
-        // Body-frame velocity (FRD).
-        let (s, c) = yaw.sin_cos();
-        let vn = ned(&nav.v_nav);
-        let v_fwd = c * f64::from(vn[0]) + s * f64::from(vn[1]);
-        let v_right = -s * f64::from(vn[0]) + c * f64::from(vn[1]);
-        let mut cov = [0f32; 21];
-        // Upper triangle of the 6×6 (x y z roll pitch yaw), row-major: diagonal indices.
-        let diag = [0usize, 6, 11, 15, 18, 20];
-        let vals = [
-            nav.var_xy_m2,
-            nav.var_xy_m2,
-            nav.var_z_m2,
+        // FLU body → ENU world: roll as FRD roll, FLU pitch = −FRD pitch.
+        let r = Rotation3::from_euler_angles(nav.roll_rad, -nav.pitch_rad, nav.yaw_rad);
+        let cov = Matrix6::from_diagonal(&Vector6::new(
+            nav.var_xy_m2.max(1e-6),
+            nav.var_xy_m2.max(1e-6),
+            nav.var_z_m2.max(1e-6),
             1e-4,
             1e-4,
-            nav.var_yaw_rad2,
-        ];
-        for (i, v) in diag.iter().zip(vals) {
-            cov[*i] = v.max(1e-6) as f32;
-        }
-        let mut vcov = [0f32; 21];
-        for i in diag {
-            vcov[i] = 0.01;
-        }
-        apm::MavMessage::ODOMETRY(apm::ODOMETRY_DATA {
-            time_usec: nav.time_us,
-            x: p[0],
-            y: p[1],
-            z: p[2],
-            q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
-            vx: v_fwd as f32,
-            vy: v_right as f32,
-            vz: vn[2],
-            rollspeed: 0.0,
-            pitchspeed: 0.0,
-            yawspeed: -nav.yaw_rate_rad_s as f32,
-            pose_covariance: cov,
-            velocity_covariance: vcov,
-            frame_id: apm::MavFrame::MAV_FRAME_LOCAL_FRD,
-            child_frame_id: apm::MavFrame::MAV_FRAME_BODY_FRD,
+            nav.var_yaw_rad2.max(1e-6),
+        ));
+        let sample = OdometrySample {
+            time_s: nav.time_us as f64 * 1e-6,
+            p_world_m: nav.p_nav,
+            r_world_body: r,
+            v_body_mps: r.inverse() * nav.v_nav,
+            omega_body_radps: Vector3::new(0.0, 0.0, nav.yaw_rate_rad_s),
+            pose_covariance: Some(cov),
             reset_counter: 0,
-            estimator_type: apm::MavEstimatorType::MAV_ESTIMATOR_TYPE_VIO,
-            quality: 100,
-        })
+            quality: OdometryQuality::Percent(100),
+        };
+        match odometry_to_mavlink(&sample) {
+            Ok(DialectMessage::Standard(m)) => m,
+            other => {
+                // Only non-finite state could get here; report it rather than send garbage.
+                tracing::warn!(?other, "odometry not encodable");
+                apm::MavMessage::HEARTBEAT(apm::HEARTBEAT_DATA::default())
+            }
+        }
     }
 
     fn ack(&mut self, dest: Dest, command: apm::MavCmd, result: apm::MavResult, sys: u8, comp: u8) {
@@ -1322,14 +1305,14 @@ impl Autopilot {
             }
             Err(why) => {
                 let id = frame.header.msg_id;
-                if id == 75 || id == 76 {
-                    // COMMAND_INT / COMMAND_LONG with a command the dialect does not know: the
-                    // command id is the u16 at payload offset 28, then target system, component
-                    // (MAVLink 2 trims trailing zeros, so pad).
-                    let mut p = frame.payload.clone();
-                    p.resize(p.len().max(33), 0);
-                    let command = u16::from_le_bytes([p[28], p[29]]);
-                    self.on_unknown_command(dest, command, (p[30], p[31]), from);
+                if let Some(rc) = frame.raw_command() {
+                    // COMMAND_INT / COMMAND_LONG with a command the dialect does not know.
+                    self.on_unknown_command(
+                        dest,
+                        rc.command,
+                        (rc.target_system, rc.target_component),
+                        from,
+                    );
                 } else {
                     tracing::info!(id, %why, "undecodable message ignored");
                 }

@@ -138,7 +138,10 @@ pub fn run(world: &World, seed: u64, limit_s: f64) -> BenchReport {
                 }
                 Out::Landmark(d) => {
                     *detections += 1;
-                    super::link::landmark_message(&d)
+                    match super::link::landmark_message(&d) {
+                        Some(m) => m,
+                        None => continue,
+                    }
                 }
                 Out::RawCommandAck { .. } => continue,
             };

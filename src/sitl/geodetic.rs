@@ -1,10 +1,10 @@
-//! Local tangent plane ↔ geodetic, the way ArduPilot's `Location` does it (flat earth around the
-//! origin, longitude scaled by cos(latitude)), so waypoints convert the same on both sides.
+//! Local ENU ↔ geodetic for the SITL, with the adapter's conversion
+//! ([`crate::mav::adapter::GeodeticOrigin`], WGS-84 radii of curvature at the origin), so the
+//! vehicle reads waypoints exactly as the companion wrote them.
 
 use nalgebra::Vector3;
 
-/// Metres per 1e-7 degree of latitude (ArduPilot's LOCATION_SCALING_FACTOR).
-const M_PER_DEG_E7: f64 = 0.011_131_884_502_145_034;
+use crate::mav::adapter::GeodeticOrigin;
 
 /// The geodetic origin of the world's ENU frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -18,22 +18,46 @@ pub struct GeoOrigin {
 }
 
 impl GeoOrigin {
-    fn lon_scale(&self) -> f64 {
-        self.lat_deg.to_radians().cos().max(0.01)
+    fn adapter(&self) -> GeodeticOrigin {
+        // Validated on load (|lat| ≤ 89, |lon| ≤ 180); the struct literal keeps this infallible.
+        GeodeticOrigin {
+            lat_deg: self.lat_deg,
+            lon_deg: self.lon_deg,
+            alt_amsl_m: self.alt_m,
+        }
     }
 
-    /// ENU metres → (latitude deg, longitude deg, altitude AMSL m).
+    /// (metres per degree of latitude, of longitude) at the origin, from the adapter's chart.
+    fn m_per_deg(&self) -> (f64, f64) {
+        let o = self.adapter();
+        // One tenth of a degree each way, measured with the adapter's own conversion.
+        let (e, n) = o
+            .lat_lon_deg_e7_to_enu(
+                ((self.lat_deg + 0.1) * 1e7).round() as i32,
+                ((self.lon_deg + 0.1) * 1e7).round() as i32,
+            )
+            .unwrap_or((11_131.9, 11_131.9));
+        let dlat = (((self.lat_deg + 0.1) * 1e7).round() * 1e-7) - self.lat_deg;
+        let dlon = (((self.lon_deg + 0.1) * 1e7).round() * 1e-7) - self.lon_deg;
+        (n / dlat, e / dlon)
+    }
+
+    /// ENU metres → (latitude deg, longitude deg, altitude AMSL m), unquantised.
     pub fn to_geodetic(&self, p_world: &Vector3<f64>) -> (f64, f64, f64) {
-        let lat = self.lat_deg + p_world.y / M_PER_DEG_E7 * 1e-7;
-        let lon = self.lon_deg + p_world.x / (M_PER_DEG_E7 * self.lon_scale()) * 1e-7;
-        (lat, lon, self.alt_m + p_world.z)
+        let (m_lat, m_lon) = self.m_per_deg();
+        (
+            self.lat_deg + p_world.y / m_lat,
+            self.lon_deg + p_world.x / m_lon,
+            self.alt_m + p_world.z,
+        )
     }
 
     /// (latitude deg, longitude deg, altitude AMSL m) → ENU metres.
     pub fn to_enu(&self, lat_deg: f64, lon_deg: f64, alt_m: f64) -> Vector3<f64> {
+        let (m_lat, m_lon) = self.m_per_deg();
         Vector3::new(
-            (lon_deg - self.lon_deg) * 1e7 * M_PER_DEG_E7 * self.lon_scale(),
-            (lat_deg - self.lat_deg) * 1e7 * M_PER_DEG_E7,
+            (lon_deg - self.lon_deg) * m_lon,
+            (lat_deg - self.lat_deg) * m_lat,
             alt_m - self.alt_m,
         )
     }
@@ -44,7 +68,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn round_trip_and_scale() {
+    fn round_trip_and_agreement_with_the_adapter() {
         let o = GeoOrigin {
             lat_deg: 32.0,
             lon_deg: 35.0,
@@ -53,10 +77,12 @@ mod tests {
         let p = Vector3::new(123.4, -56.7, 8.9);
         let (lat, lon, alt) = o.to_geodetic(&p);
         assert!((o.to_enu(lat, lon, alt) - p).norm() < 1e-9);
-        // One degree of latitude is about 111.3 km.
-        assert!((o.to_enu(33.0, 35.0, 100.0).y - 111_318.845).abs() < 0.01);
-        assert!(
-            (o.to_enu(32.0, 36.0, 100.0).x - 111_318.845 * 32f64.to_radians().cos()).abs() < 0.01
-        );
+        // What the companion computes with the adapter lands within degE7 quantisation (~1 cm).
+        let (lat_e7, lon_e7) = o.adapter().enu_to_lat_lon_deg_e7(p.x, p.y).unwrap();
+        let q = o.to_enu(f64::from(lat_e7) * 1e-7, f64::from(lon_e7) * 1e-7, alt);
+        assert!((q - p).norm() < 0.02, "{q:?}");
+        // One degree of latitude at 32° is about 110.9 km (WGS-84 meridian radius).
+        let d = o.to_enu(33.0, 35.0, 100.0).y;
+        assert!((d - 110_900.0).abs() < 100.0, "{d}");
     }
 }

@@ -6,7 +6,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use nalgebra::UnitQuaternion;
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use tokio_util::sync::CancellationToken;
 
 use super::SitlError;
@@ -14,10 +14,8 @@ use super::autopilot::{Autopilot, AutopilotOptions, Dest, Out};
 use super::camera::Detection;
 use super::sim::TruthSample;
 use super::world::World;
-use crate::mav::dialect::{
-    self, DialectMessage, LANDMARK_OBSERVATION_DATA, LandmarkObservationFrame, MavCmd, MavMessage,
-    MavResult,
-};
+use crate::mav::adapter;
+use crate::mav::dialect::{self, DialectMessage, MavCmd, MavMessage, MavResult};
 use crate::mav::frame::{DecodeEvent, FrameEncoder, crc_x25};
 use crate::mav::transport::{Endpoint, PeerId, UdpLink};
 
@@ -55,31 +53,31 @@ pub struct RunReport {
     pub skipped_in: u64,
 }
 
-/// Encodes one detection as LANDMARK_OBSERVATION (camera FRD on the wire: azimuth positive right).
-pub fn landmark_message(d: &Detection) -> DialectMessage {
-    let cov = [
-        (d.range_sigma_m * d.range_sigma_m) as f32,
-        0.0,
-        0.0,
-        (d.azimuth_sigma_rad * d.azimuth_sigma_rad) as f32,
-        0.0,
-        (d.elevation_sigma_rad * d.elevation_sigma_rad) as f32,
-    ];
-    LANDMARK_OBSERVATION_DATA {
-        time_usec: d.time_us,
+/// Encodes one detection as LANDMARK_OBSERVATION with the adapter (FRD-style on the wire).
+pub fn landmark_message(d: &Detection) -> Option<DialectMessage> {
+    let det = adapter::Detection {
+        time_s: d.time_us as f64 * 1e-6,
         track_id: d.track_id,
-        range: d.range_m as f32,
-        azimuth: (-d.azimuth_rad) as f32,
-        elevation: d.elevation_rad as f32,
-        covariance: cov,
-        x: f32::NAN,
-        y: f32::NAN,
-        z: f32::NAN,
         camera_id: 0,
-        frame: LandmarkObservationFrame::LANDMARK_OBSERVATION_FRAME_CAMERA_FRD,
-        quality: 100,
+        frame: adapter::DetectionFrame::Camera,
+        range_m: Some(d.range_m),
+        azimuth_rad: d.azimuth_rad,
+        elevation_rad: d.elevation_rad,
+        covariance: Some(Matrix3::from_diagonal(&Vector3::new(
+            d.range_sigma_m * d.range_sigma_m,
+            d.azimuth_sigma_rad * d.azimuth_sigma_rad,
+            d.elevation_sigma_rad * d.elevation_sigma_rad,
+        ))),
+        p_frame_m: None,
+        quality_percent: Some(100),
+    };
+    match adapter::detection_to_mavlink(&det) {
+        Ok(m) => Some(m),
+        Err(e) => {
+            tracing::warn!(error = %e, "detection not encodable");
+            None
+        }
     }
-    .into()
 }
 
 /// A COMMAND_ACK frame for a command id the dialect cannot express: a typed ACK is encoded,
@@ -152,7 +150,10 @@ impl Links {
     fn send(&mut self, dest: Dest, out: &Out) {
         let msg: DialectMessage = match out {
             Out::Msg(m) => m.clone().into(),
-            Out::Landmark(d) => landmark_message(d),
+            Out::Landmark(d) => match landmark_message(d) {
+                Some(m) => m,
+                None => return,
+            },
             Out::RawCommandAck {
                 command,
                 result,

@@ -1,5 +1,6 @@
 """Mission upload/download by hand from a QGC WPL 110 file, and AUTO flights to completion."""
 
+import math
 import time
 
 import pytest
@@ -8,6 +9,7 @@ from mavhelpers import (
     arm,
     command,
     download,
+    latlon_to_enu,
     load_wpl,
     loader_to_items,
     origin,
@@ -120,10 +122,7 @@ def test_thesis_world_flight_within_30_s(make_sitl, tmp_path):
     assert wall < 30.0
     sim = wait(m, "SIM_STATE", 5)
     org = origin(m)
-    # Landed near the goal (50, 40) in truth, within the drift of ~700 m of flight.
-    from mavhelpers import enu_to_latlon
-
-    glat, glon = enu_to_latlon(org, 50.0, 40.0)
-    dn = (sim.lat_int * 1e-7 - glat) * 111319.5
-    assert abs(dn) < 15.0
-    assert sim.lon_int != 0 and glon != 0
+    # Truly landed near the goal (50, 40), within the drift of ~700 m of flight, but not on it.
+    east, north = latlon_to_enu(org, sim.lat_int * 1e-7, sim.lon_int * 1e-7)
+    miss = math.hypot(east - 50.0, north - 40.0)
+    assert 0.01 < miss < 15.0, (east, north)

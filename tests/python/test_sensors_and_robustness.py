@@ -4,7 +4,7 @@ import math
 import random
 import tomllib
 
-from mavhelpers import MAV_RESULT_ACCEPTED, arm, command, origin, set_mode, takeoff, wait, wait_altitude
+from mavhelpers import MAV_RESULT_ACCEPTED, arm, command, latlon_to_enu, origin, set_mode, takeoff, wait, wait_altitude
 from pymavlink import mavutil
 
 mav = mavutil.mavlink
@@ -16,10 +16,8 @@ def world_of(sitl):
 
 
 def sim_enu(org, s):
-    """SIM_STATE position → world ENU (flat earth around the origin, as the vehicle converts)."""
-    m_per_deg = 0.011131884502145034 * 1e7
-    north = (s.lat_int * 1e-7 - org[0]) * m_per_deg
-    east = (s.lon_int * 1e-7 - org[1]) * m_per_deg * math.cos(math.radians(org[0]))
+    """SIM_STATE position → world ENU (the vehicle's local chart around the origin)."""
+    east, north = latlon_to_enu(org, s.lat_int * 1e-7, s.lon_int * 1e-7)
     return east, north, s.alt - org[2]
 
 
