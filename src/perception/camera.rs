@@ -4,6 +4,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use super::{PerceptionError, check};
 use crate::estimation::UavPose;
+use crate::estimation::geometry::CameraExtrinsic;
 
 /// Where the camera sits on the body (FLU): translation and the rotation body → camera, made of a
 /// yaw offset (about body z, positive left) then a downward tilt (about body y).
@@ -39,6 +40,11 @@ impl CameraMount {
     /// Camera origin in the body frame.
     pub fn t_body_cam(&self) -> Vector3<f64> {
         Vector3::from(self.t_body_cam_m)
+    }
+
+    /// The estimation layer's extrinsic for the observation factor.
+    pub fn extrinsic(&self) -> CameraExtrinsic {
+        CameraExtrinsic { r_body_cam: self.r_body_cam(), t_body_cam: self.t_body_cam() }
     }
 }
 

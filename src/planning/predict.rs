@@ -6,82 +6,40 @@ use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3};
 
 use super::params::{ObservationNoise, OdometryNoise, PlannerParams};
 use super::report::{InstanceObservation, ObservationReport};
+use crate::estimation::factors::{predict_between_uav, predict_range_azimuth_elevation};
 use crate::estimation::{Key, UavPose};
 use crate::perception::{Camera, IdentificationMode, Los, NotAcquired, assess};
 
 /// 3×4 block (observation rows × pose tangent).
 pub(crate) type M34 = SMatrix<f64, 3, 4>;
 
-/// Whitened Jacobians of the predicted odometry factor between nominal poses `a` → `b`, with
-/// residual `[R_z(ψ_a)ᵀ(p_b − p_a) − z_p; wrap(ψ_b − ψ_a − z_ψ)]` (relative motion in the frame of
-/// `a`, DESIGN §2) and noise scaled with the distance travelled.
-pub(crate) fn odometry_jacobians(
-    a: &UavPose,
-    b: &UavPose,
-    noise: &OdometryNoise,
-) -> (Matrix4<f64>, Matrix4<f64>) {
-    let dp = b.p_world - a.p_world;
-    let d = dp.norm().max(noise.min_distance_m);
-    let (wp, wy) = (
+/// Whitened Jacobians of the predicted odometry factor between nominal poses `a` → `b`: the
+/// estimation layer's `BetweenUav` model (relative motion in the yaw frame of `a`, DESIGN §2),
+/// with noise scaled with the distance travelled.
+pub(crate) fn odometry_jacobians(a: &UavPose, b: &UavPose, noise: &OdometryNoise) -> (Matrix4<f64>, Matrix4<f64>) {
+    let d = (b.p_world - a.p_world).norm().max(noise.min_distance_m);
+    let w = Matrix4::from_diagonal(&nalgebra::Vector4::new(
+        1.0 / (noise.sigma_per_m * d),
+        1.0 / (noise.sigma_per_m * d),
         1.0 / (noise.sigma_per_m * d),
         1.0 / (noise.yaw_sigma_rad_per_m * d),
-    );
-    let (s, c) = a.yaw_rad.sin_cos();
-    let rt = Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0);
-    let drt = Matrix3::new(-s, c, 0.0, -c, -s, 0.0, 0.0, 0.0, 0.0);
-    let dpsi = drt * dp;
-    let mut ja = Matrix4::zeros();
-    let mut jb = Matrix4::zeros();
-    ja.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-rt * wp));
-    ja.fixed_view_mut::<3, 1>(0, 3).copy_from(&(dpsi * wp));
-    ja[(3, 3)] = -wy;
-    jb.fixed_view_mut::<3, 3>(0, 0).copy_from(&(rt * wp));
-    jb[(3, 3)] = wy;
-    (ja, jb)
+    ));
+    let (_, ja, jb) = predict_between_uav(a, b);
+    (w * ja, w * jb)
 }
 
 /// Whitened Jacobians (w.r.t. the pose `[dp, dψ]` and the landmark) of the predicted
-/// (range, azimuth, elevation) observation of `l` from `x` through `camera`.
-pub(crate) fn observation_jacobians(
-    x: &UavPose,
-    l: &Vector3<f64>,
-    camera: &Camera,
-    noise: &ObservationNoise,
-) -> (M34, Matrix3<f64>) {
-    let r_bc = camera.mount.r_body_cam().into_inner();
-    let (r_wc, t_wc) = camera.world_from_camera(x);
-    let q = r_wc.transpose() * (l - t_wc);
-    // R_wb = Rz(ψ)·Ry(θ)·Rx(φ): only ψ is estimated.
-    let r_pr = (nalgebra::Rotation3::from_euler_angles(x.roll_rad, x.pitch_rad, 0.0)).into_inner();
-    let (s, c) = x.yaw_rad.sin_cos();
-    let drzt = Matrix3::new(-s, c, 0.0, -c, -s, 0.0, 0.0, 0.0, 0.0);
-    let dq_dpsi = r_bc.transpose() * r_pr.transpose() * drzt * (l - x.p_world);
-    let rho2 = q.norm_squared();
-    let rho = rho2.sqrt();
-    let h2 = q.x * q.x + q.y * q.y;
-    let h = h2.sqrt();
-    let w = Vector3::new(
+/// (range, azimuth, elevation) observation of `l` from `x` through `camera`: the estimation
+/// layer's `RangeAzimuthElevation` model. `None` where the azimuth is undefined (the landmark on
+/// the camera's vertical axis or at its centre).
+pub(crate) fn observation_jacobians(x: &UavPose, l: &Vector3<f64>, camera: &Camera, noise: &ObservationNoise) -> Option<(M34, Matrix3<f64>)> {
+    let pred = predict_range_azimuth_elevation(x, l, &camera.mount.extrinsic()).ok()?;
+    let w = Matrix3::from_diagonal(&Vector3::new(
         1.0 / noise.range_m,
         1.0 / noise.azimuth_deg.to_radians(),
         1.0 / noise.elevation_deg.to_radians(),
-    );
-    let d = Matrix3::new(
-        q.x / rho,
-        q.y / rho,
-        q.z / rho,
-        -q.y / h2,
-        q.x / h2,
-        0.0,
-        -q.z * q.x / (h * rho2),
-        -q.z * q.y / (h * rho2),
-        h / rho2,
-    );
-    let wd = Matrix3::from_diagonal(&w) * d;
-    let h_l = wd * r_wc.transpose();
-    let mut h_p = M34::zeros();
-    h_p.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-h_l));
-    h_p.fixed_view_mut::<3, 1>(0, 3).copy_from(&(wd * dq_dpsi));
-    (h_p, h_l)
+    ));
+    Some((w * pred.h_pose, w * pred.h_landmark))
 }
 
 /// What a predicted observation constrains.
@@ -207,20 +165,26 @@ pub(crate) fn predict(
                 p_reidentified: a.p_reidentified,
                 instance: None,
             };
-            if let Err(reason) = a.visible {
-                report.reason = Some(reason);
-                reports.push(report);
-                continue;
-            }
+            // Straight above or below the camera the azimuth is undefined: no usable measurement.
+            let visible = a.visible.and_then(|_| {
+                observation_jacobians(x, &lm.p_world, &params.camera, &params.observation).ok_or(NotAcquired::OutOfView)
+            });
+            let (h_pose, h_l) = match visible {
+                Ok(j) => j,
+                Err(reason) => {
+                    report.reason = Some(reason);
+                    report.p_reidentified = 0.0;
+                    reports.push(report);
+                    continue;
+                }
+            };
             let p = a.p_reidentified;
             let hit = p >= 1.0 || (p > 0.0 && oracle.decide(t, j, false, p));
-            let jac = || observation_jacobians(x, &lm.p_world, &params.camera, &params.observation);
             if hit {
                 let slot = *old_slot[r].get_or_insert_with(|| {
                     old_order.push(r);
                     old_order.len() - 1
                 });
-                let (h_pose, h_l) = jac();
                 observations.push(PredictedObservation {
                     target: Target::Old(slot),
                     spawn: false,
@@ -244,7 +208,6 @@ pub(crate) fn predict(
                             break;
                         }
                     }
-                    let (h_pose, h_l) = jac();
                     let (id, spawn) = match matched {
                         Some(i) => (i, false),
                         None => {
@@ -379,7 +342,7 @@ mod tests {
         x.roll_rad = 0.05;
         x.pitch_rad = -0.03;
         let l = Vector3::new(20.0, 9.0, 0.5);
-        let (hp, hl) = observation_jacobians(&x, &l, &cam, &noise);
+        let (hp, hl) = observation_jacobians(&x, &l, &cam, &noise).unwrap();
         let w = Vector3::new(
             1.0 / noise.range_m,
             1.0 / noise.azimuth_deg.to_radians(),

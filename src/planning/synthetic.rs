@@ -166,7 +166,7 @@ pub fn generate_map(
             {
                 continue;
             }
-            let (hp, hl) = observation_jacobians(x, l, &params.camera, &params.observation);
+            let Some((hp, hl)) = observation_jacobians(x, l, &params.camera, &params.observation) else { continue };
             factors.push(LinearFactor {
                 keys: vec![Key::pose(i as u64), Key::landmark(j as u64)],
                 b: nalgebra::DVector::zeros(3),
