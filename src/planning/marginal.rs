@@ -399,3 +399,10 @@ impl MarginalSource for FactoredInformation {
         Ok(cov)
     }
 }
+
+impl MarginalSource for crate::estimation::marginals::Marginals {
+    /// GTSAM-style batch marginals: one factorisation with `keys` last per request.
+    fn joint_covariance(&self, keys: &[Key]) -> Result<DMatrix<f64>, EstimationError> {
+        crate::estimation::marginals::Marginals::joint_covariance(self, keys)
+    }
+}
