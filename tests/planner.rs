@@ -514,14 +514,38 @@ fn batch_marginals_and_the_sparse_information_agree_as_marginal_sources() {
         let x = UavPose::new(Vector3::new(2.0 * i as f64, 0.0, 10.0), 0.05 * i as f64);
         values.insert(Key::pose(i), x);
         if i == 0 {
-            graph.add(prior(Key::pose(0), x, NoiseModel::diagonal(&[0.01, 0.01, 0.01, 0.001]).unwrap()).unwrap());
+            graph.add(
+                prior(
+                    Key::pose(0),
+                    x,
+                    NoiseModel::diagonal(&[0.01, 0.01, 0.01, 0.001]).unwrap(),
+                )
+                .unwrap(),
+            );
         } else {
             let prev = *values.get::<UavPose>(Key::pose(i - 1)).unwrap();
-            graph.add(between_uav(Key::pose(i - 1), Key::pose(i), prev.between(&x), NoiseModel::diagonal(&[0.1, 0.1, 0.1, 0.002]).unwrap()).unwrap());
+            graph.add(
+                between_uav(
+                    Key::pose(i - 1),
+                    Key::pose(i),
+                    prev.between(&x),
+                    NoiseModel::diagonal(&[0.1, 0.1, 0.1, 0.002]).unwrap(),
+                )
+                .unwrap(),
+            );
         }
         let q = cam.to_camera(&x.r_world_body(), &x.p_world, &l);
         let z = RangeAzEl::of_point(&q).unwrap();
-        graph.add(range_azimuth_elevation(Key::pose(i), Key::landmark(0), z, cam, NoiseModel::diagonal(&[0.5, 0.0175, 0.0175]).unwrap()).unwrap());
+        graph.add(
+            range_azimuth_elevation(
+                Key::pose(i),
+                Key::landmark(0),
+                z,
+                cam,
+                NoiseModel::diagonal(&[0.5, 0.0175, 0.0175]).unwrap(),
+            )
+            .unwrap(),
+        );
     }
     let marginals = sightline::estimation::marginals::Marginals::new(&graph, &values).unwrap();
     let info = sightline::planning::SparseInformation::from_graph(&graph, &values).unwrap();

@@ -44,7 +44,10 @@ impl CameraMount {
 
     /// The estimation layer's extrinsic for the observation factor.
     pub fn extrinsic(&self) -> CameraExtrinsic {
-        CameraExtrinsic { r_body_cam: self.r_body_cam(), t_body_cam: self.t_body_cam() }
+        CameraExtrinsic {
+            r_body_cam: self.r_body_cam(),
+            t_body_cam: self.t_body_cam(),
+        }
     }
 }
 
@@ -57,6 +60,22 @@ pub struct CameraMeasurement {
     pub azimuth_rad: f64,
     /// `atan2(z, hypot(x, y))` in the camera frame, radians.
     pub elevation_rad: f64,
+}
+
+/// A camera placed in the world: `q_cam = R_cam_world·(l − t_world_cam)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraFrame {
+    /// Rotation world → camera.
+    pub r_cam_world: Matrix3<f64>,
+    /// Camera centre in the world, metres.
+    pub t_world_cam: Vector3<f64>,
+}
+
+impl CameraFrame {
+    /// A world point in the camera frame.
+    pub fn to_camera(&self, l_world: &Vector3<f64>) -> Vector3<f64> {
+        self.r_cam_world * (l_world - self.t_world_cam)
+    }
 }
 
 /// The camera model used to decide conditions 1 and 2 of DESIGN §3 (in view, in range).
@@ -135,6 +154,15 @@ impl Camera {
         let r_wb = pose.r_world_body();
         let r_wc = (r_wb * self.mount.r_body_cam()).into_inner();
         (r_wc, pose.p_world + r_wb * self.mount.t_body_cam())
+    }
+
+    /// The camera's placement in the world at `pose` (compute once, test many landmarks).
+    pub fn frame(&self, pose: &UavPose) -> CameraFrame {
+        let (r_wc, t_wc) = self.world_from_camera(pose);
+        CameraFrame {
+            r_cam_world: r_wc.transpose(),
+            t_world_cam: t_wc,
+        }
     }
 
     /// The landmark at `l_world` in the camera frame at `pose`.

@@ -2,7 +2,7 @@
 
 use nalgebra::Vector3;
 
-use super::camera::{Camera, CameraMeasurement};
+use super::camera::{Camera, CameraFrame, CameraMeasurement};
 use super::los::Los;
 use super::{PerceptionError, check};
 use crate::estimation::{UavPose, wrap_angle};
@@ -135,23 +135,35 @@ impl ReidParams {
     /// against `preserved`: 1 in `ideal`; 0 or 1 (strict cone) in `viewpoint`; the soft model's
     /// maximum over the preserved LOS in `viewpoint-soft`. No preserved LOS → 0 (except `ideal`).
     pub fn p_reidentified(&self, los: &Los, preserved: &[Los]) -> f64 {
+        self.p_reidentified_in(los, &[preserved])
+    }
+
+    /// [`Self::p_reidentified`] against the union of several lists of preserved LOS (the SLAM
+    /// history's and the plan's own).
+    pub fn p_reidentified_in(&self, los: &Los, preserved: &[&[Los]]) -> f64 {
         let r_imp = self.r_imp_deg.to_radians();
+        let all = || preserved.iter().flat_map(|s| s.iter());
         match self.mode {
             IdentificationMode::Ideal => 1.0,
             IdentificationMode::Viewpoint => {
-                if preserved
-                    .iter()
-                    .any(|s| self.angular_distance(los, s) < r_imp)
-                {
-                    1.0
-                } else {
-                    0.0
-                }
+                let hit = match self.metric {
+                    // The hot loop of the γ pass: the split test without calls.
+                    ConeMetric::Split => all().any(|s| {
+                        let mut dh = los.horizontal_rad - s.horizontal_rad;
+                        if dh > std::f64::consts::PI {
+                            dh -= std::f64::consts::TAU;
+                        } else if dh <= -std::f64::consts::PI {
+                            dh += std::f64::consts::TAU;
+                        }
+                        dh.abs() < r_imp && (los.vertical_rad - s.vertical_rad).abs() < r_imp
+                    }),
+                    ConeMetric::Cone3d => all().any(|s| self.angular_distance(los, s) < r_imp),
+                };
+                if hit { 1.0 } else { 0.0 }
             }
             IdentificationMode::ViewpointSoft => {
                 let tau = self.soft_width_deg.to_radians();
-                preserved
-                    .iter()
+                all()
                     .map(|s| {
                         let pa = logistic(r_imp - self.angular_distance(los, s), tau);
                         let ps = match self.range_ratio {
@@ -224,8 +236,8 @@ impl Assessment {
     }
 }
 
-/// Assesses landmark `l_world` from `pose` against its `preserved` LOS: field of view first, then
-/// range, then re-identification.
+/// Assesses landmark `l_world` from `pose` against its `preserved` LOS: range first, then the
+/// field of view, then re-identification.
 pub fn assess(
     params: &ReidParams,
     camera: &Camera,
@@ -233,18 +245,36 @@ pub fn assess(
     l_world: &Vector3<f64>,
     preserved: &[Los],
 ) -> Assessment {
-    let los = Los::between(&pose.p_world, l_world);
-    let q = camera.point_in_camera(pose, l_world);
-    let m = Camera::measure(&q);
-    let visible = if !camera.in_view(&m) {
-        Err(NotAcquired::OutOfView)
-    } else if !camera.in_range(&m) {
+    assess_in(
+        params,
+        camera,
+        &camera.frame(pose),
+        &pose.p_world,
+        l_world,
+        &[preserved],
+    )
+}
+
+/// [`assess`] with the camera frame computed once per pose, against several preserved lists.
+pub fn assess_in(
+    params: &ReidParams,
+    camera: &Camera,
+    frame: &CameraFrame,
+    p_world_body: &Vector3<f64>,
+    l_world: &Vector3<f64>,
+    preserved: &[&[Los]],
+) -> Assessment {
+    let los = Los::between(p_world_body, l_world);
+    let m = Camera::measure(&frame.to_camera(l_world));
+    let visible = if !camera.in_range(&m) {
         Err(NotAcquired::OutOfRange)
+    } else if !camera.in_view(&m) {
+        Err(NotAcquired::OutOfView)
     } else {
         Ok(m)
     };
     let p_reidentified = if visible.is_ok() {
-        params.p_reidentified(&los, preserved)
+        params.p_reidentified_in(&los, preserved)
     } else {
         0.0
     };

@@ -373,23 +373,33 @@ impl FactoredInformation {
 }
 
 impl MarginalSource for FactoredInformation {
-    /// Keys must be among the trailing keys.
+    /// Keys must be among the trailing keys. `Σ_SS = YᵀY` with `Y = L_bb⁻¹ E_S`: one forward
+    /// substitution for the requested columns only.
     fn joint_covariance(&self, keys: &[Key]) -> Result<DMatrix<f64>, EstimationError> {
         let m = self.l_tail.nrows();
-        let mut out = Mat::<f64>::zeros(m, m);
-        let par = if m > 128 { Par::rayon(0) } else { Par::Seq };
-        let mut mem =
-            MemBuffer::new(faer::linalg::cholesky::llt::inverse::inverse_scratch::<f64>(m, par));
-        faer::linalg::cholesky::llt::inverse::inverse(
-            out.as_mut(),
-            self.l_tail.as_ref(),
-            par,
-            MemStack::new(&mut mem),
-        );
         let idx = self.trailing.indices(keys)?;
-        // `inverse` fills the lower triangle.
-        let at = |i: usize, j: usize| if i >= j { out[(i, j)] } else { out[(j, i)] };
-        let cov = DMatrix::from_fn(idx.len(), idx.len(), |i, j| at(idx[i], idx[j]));
+        let mut y = Mat::<f64>::zeros(m, idx.len());
+        for (c, &i) in idx.iter().enumerate() {
+            y[(i, c)] = 1.0;
+        }
+        let par = if m > 128 { Par::rayon(0) } else { Par::Seq };
+        faer::linalg::triangular_solve::solve_lower_triangular_in_place(
+            self.l_tail.as_ref(),
+            y.as_mut(),
+            par,
+        );
+        let mut out = Mat::<f64>::zeros(idx.len(), idx.len());
+        faer::linalg::matmul::matmul(
+            out.as_mut(),
+            faer::Accum::Replace,
+            y.transpose(),
+            y.as_ref(),
+            1.0,
+            par,
+        );
+        let cov = DMatrix::from_fn(idx.len(), idx.len(), |i, j| {
+            0.5 * (out[(i, j)] + out[(j, i)])
+        });
         if cov.iter().any(|v| !v.is_finite()) {
             return Err(EstimationError::NonFinite {
                 what: "marginal covariance",

@@ -102,6 +102,11 @@ struct Work {
     outcomes: Vec<(f64, Prediction)>,
 }
 
+enum Backend<'a> {
+    Fast(DMatrix<f64>),
+    Naive(&'a SparseInformation),
+}
+
 enum Numerics<'a> {
     Fast,
     Naive(&'a SparseInformation),
@@ -243,27 +248,26 @@ impl Planner {
             .enumerate()
             .map(|(i, &k)| (k, 4 + 3 * i))
             .collect();
-        let joint = match numerics {
-            Numerics::Fast => Some(belief.marginals.joint_covariance(&involved)?),
-            Numerics::Naive(_) => None,
+        let backend = match numerics {
+            Numerics::Fast => Backend::Fast(belief.marginals.joint_covariance(&involved)?),
+            Numerics::Naive(info) => Backend::Naive(info),
         };
 
         let reports: Vec<CandidateReport> = works
-            .par_iter()
+            .into_par_iter()
             .enumerate()
             .map(|(index, w)| {
                 let name = &candidates[index].name;
-                let single = [(1.0, w.nominal.clone())];
-                let outcomes: &[(f64, Prediction)] = if w.outcomes.is_empty() {
-                    &single
+                let outcomes: Vec<(f64, &Prediction)> = if w.outcomes.is_empty() {
+                    vec![(1.0, &w.nominal)]
                 } else {
-                    &w.outcomes
+                    w.outcomes.iter().map(|(p, o)| (*p, o)).collect()
                 };
                 let mut cov = vec![Matrix3::zeros(); w.poses.len()];
                 let mut sqrt_tr = vec![0.0; w.poses.len()];
-                for (weight, pred) in outcomes {
-                    let covs = match (&numerics, &joint) {
-                        (Numerics::Fast, Some(joint)) => {
+                for &(weight, pred) in &outcomes {
+                    let covs = match &backend {
+                        Backend::Fast(joint) => {
                             let idx: Vec<usize> = (0..4)
                                 .chain(pred.old.iter().flat_map(|k| offset[k]..offset[k] + 3))
                                 .collect();
@@ -277,26 +281,17 @@ impl Planner {
                                 }
                             })?
                         }
-                        (Numerics::Naive(info), _) => naive_pass(info, belief.current_pose, pred)?,
-                        (Numerics::Fast, None) => {
-                            unreachable!("the fast path always recovers the joint marginal")
-                        }
+                        Backend::Naive(info) => naive_pass(info, belief.current_pose, pred)?,
                     };
                     for (t, c) in covs.iter().enumerate() {
-                        cov[t] += c * *weight;
+                        cov[t] += c * weight;
                         sqrt_tr[t] += weight * c.trace().max(0.0).sqrt();
                     }
                 }
+                let n_outcomes = outcomes.len();
+                drop(outcomes);
                 Ok(report(
-                    name,
-                    index,
-                    &start,
-                    w,
-                    &cov,
-                    &sqrt_tr,
-                    goal,
-                    params,
-                    outcomes.len(),
+                    name, index, &start, w, &cov, &sqrt_tr, goal, params, n_outcomes,
                 ))
             })
             .collect::<Result<_, PlanError>>()?;
@@ -355,7 +350,7 @@ fn report(
     name: &str,
     index: usize,
     start: &UavPose,
-    w: &Work,
+    w: Work,
     cov: &[Matrix3<f64>],
     sqrt_tr: &[f64],
     goal: Vector3<f64>,
@@ -390,6 +385,7 @@ fn report(
             control: ctrl_term,
         },
     };
+    let mut gammas = w.nominal.gammas;
     let steps: Vec<StepReport> = w
         .poses
         .iter()
@@ -400,7 +396,7 @@ fn report(
             yaw_rad: x.yaw_rad,
             sqrt_trace_pos: sqrt_tr[t],
             covariance_pos: [0, 1, 2].map(|i| [0, 1, 2].map(|j| cov[t][(i, j)])),
-            observations: w.nominal.gammas[t].clone(),
+            observations: std::mem::take(&mut gammas[t]),
         })
         .collect();
     let reidentified_steps = steps

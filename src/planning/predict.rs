@@ -8,7 +8,7 @@ use super::params::{ObservationNoise, OdometryNoise, PlannerParams};
 use super::report::{InstanceObservation, ObservationReport};
 use crate::estimation::factors::{predict_between_uav, predict_range_azimuth_elevation};
 use crate::estimation::{Key, UavPose};
-use crate::perception::{Camera, IdentificationMode, Los, NotAcquired, assess};
+use crate::perception::{Camera, IdentificationMode, Los, NotAcquired, assess_in};
 
 /// 3×4 block (observation rows × pose tangent).
 pub(crate) type M34 = SMatrix<f64, 3, 4>;
@@ -16,7 +16,11 @@ pub(crate) type M34 = SMatrix<f64, 3, 4>;
 /// Whitened Jacobians of the predicted odometry factor between nominal poses `a` → `b`: the
 /// estimation layer's `BetweenUav` model (relative motion in the yaw frame of `a`, DESIGN §2),
 /// with noise scaled with the distance travelled.
-pub(crate) fn odometry_jacobians(a: &UavPose, b: &UavPose, noise: &OdometryNoise) -> (Matrix4<f64>, Matrix4<f64>) {
+pub(crate) fn odometry_jacobians(
+    a: &UavPose,
+    b: &UavPose,
+    noise: &OdometryNoise,
+) -> (Matrix4<f64>, Matrix4<f64>) {
     let d = (b.p_world - a.p_world).norm().max(noise.min_distance_m);
     let w = Matrix4::from_diagonal(&nalgebra::Vector4::new(
         1.0 / (noise.sigma_per_m * d),
@@ -32,7 +36,12 @@ pub(crate) fn odometry_jacobians(a: &UavPose, b: &UavPose, noise: &OdometryNoise
 /// (range, azimuth, elevation) observation of `l` from `x` through `camera`: the estimation
 /// layer's `RangeAzimuthElevation` model. `None` where the azimuth is undefined (the landmark on
 /// the camera's vertical axis or at its centre).
-pub(crate) fn observation_jacobians(x: &UavPose, l: &Vector3<f64>, camera: &Camera, noise: &ObservationNoise) -> Option<(M34, Matrix3<f64>)> {
+pub(crate) fn observation_jacobians(
+    x: &UavPose,
+    l: &Vector3<f64>,
+    camera: &Camera,
+    noise: &ObservationNoise,
+) -> Option<(M34, Matrix3<f64>)> {
     let pred = predict_range_azimuth_elevation(x, l, &camera.mount.extrinsic()).ok()?;
     let w = Matrix3::from_diagonal(&Vector3::new(
         1.0 / noise.range_m,
@@ -141,7 +150,6 @@ pub(crate) fn predict(
 ) -> Prediction {
     let hard_or_soft = params.reid.mode != IdentificationMode::Ideal;
     let mut planned: Vec<Vec<Los>> = vec![Vec::new(); reach.len()];
-    let mut preserved_buf: Vec<Los> = Vec::new();
     let mut instances: Vec<Instance> = Vec::new();
     let mut old_slot: Vec<Option<usize>> = vec![None; reach.len()];
     let mut old_order: Vec<usize> = Vec::new();
@@ -152,12 +160,29 @@ pub(crate) fn predict(
         let (odo_prev, odo_next) = odometry_jacobians(&prev, x, &params.odometry);
         let mut observations = Vec::new();
         let mut reports = Vec::with_capacity(reach.len());
+        let frame = params.camera.frame(x);
+        let r2 = params.camera.max_range_m * params.camera.max_range_m;
         for (r, &j) in reach.iter().enumerate() {
             let lm = &map[j];
-            preserved_buf.clear();
-            preserved_buf.extend_from_slice(&lm.preserved);
-            preserved_buf.extend_from_slice(&planned[r]);
-            let a = assess(&params.reid, &params.camera, x, &lm.p_world, &preserved_buf);
+            // Range first (DESIGN §3 condition 2), without any trigonometry.
+            if (lm.p_world - frame.t_world_cam).norm_squared() > r2 {
+                reports.push(ObservationReport {
+                    landmark: lm.key,
+                    gamma: false,
+                    reason: Some(NotAcquired::OutOfRange),
+                    p_reidentified: 0.0,
+                    instance: None,
+                });
+                continue;
+            }
+            let a = assess_in(
+                &params.reid,
+                &params.camera,
+                &frame,
+                &x.p_world,
+                &lm.p_world,
+                &[&lm.preserved, &planned[r]],
+            );
             let mut report = ObservationReport {
                 landmark: lm.key,
                 gamma: false,
@@ -167,7 +192,8 @@ pub(crate) fn predict(
             };
             // Straight above or below the camera the azimuth is undefined: no usable measurement.
             let visible = a.visible.and_then(|_| {
-                observation_jacobians(x, &lm.p_world, &params.camera, &params.observation).ok_or(NotAcquired::OutOfView)
+                observation_jacobians(x, &lm.p_world, &params.camera, &params.observation)
+                    .ok_or(NotAcquired::OutOfView)
             });
             let (h_pose, h_l) = match visible {
                 Ok(j) => j,

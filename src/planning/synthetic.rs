@@ -32,12 +32,13 @@ pub struct MapSpec {
 }
 
 impl Default for MapSpec {
-    /// The benchmark's map: 5,000 keyframes every 2 m over 200 landmarks on a 430 m square.
+    /// The benchmark's map: 5,000 keyframes every 2 m over 200 landmarks on a 310 m square
+    /// (about 20 landmarks within range of a 60 m candidate).
     fn default() -> Self {
         MapSpec {
             keyframes: 5000,
             landmarks: 200,
-            area_m: 430.0,
+            area_m: 310.0,
             altitude_m: 10.0,
             row_spacing_m: 40.0,
             keyframe_spacing_m: 2.0,
@@ -166,7 +167,10 @@ pub fn generate_map(
             {
                 continue;
             }
-            let Some((hp, hl)) = observation_jacobians(x, l, &params.camera, &params.observation) else { continue };
+            let Some((hp, hl)) = observation_jacobians(x, l, &params.camera, &params.observation)
+            else {
+                continue;
+            };
             factors.push(LinearFactor {
                 keys: vec![Key::pose(i as u64), Key::landmark(j as u64)],
                 b: nalgebra::DVector::zeros(3),
