@@ -2,11 +2,11 @@
 
 use std::path::Path;
 
-use nalgebra::{DMatrix, Vector2};
+use nalgebra::DMatrix;
 
 use super::error::IoError;
 use super::reader::read_graph_file;
-use super::records::{Edge, GraphFile, Measurement, Se2, Se3, VertexValue, se3_transform_from};
+use super::records::{Edge, GraphFile, Measurement, Se2, Se3, VertexValue, predict_along};
 use crate::estimation::factors;
 use crate::estimation::{
     Factor, Graph, Key, NoiseModel, NoiseModelFactor, Point2, Point3, Pose2, Pose3, Values,
@@ -227,29 +227,7 @@ fn se3_to_pose3(p: &Se3) -> Pose3 {
 /// variables that appear during incremental or staged solving.
 pub fn predict_to(edge: &Edge, from_value: &Variable) -> Option<Variable> {
     let base = to_vertex_value(from_value)?;
-    let predicted = match (base, &edge.measurement) {
-        (VertexValue::Pose2(p), Measurement::Pose2Between { measured, .. }) => {
-            VertexValue::Pose2(p.compose(measured))
-        }
-        (VertexValue::Pose3(p), Measurement::Pose3Between { measured, .. }) => {
-            VertexValue::Pose3(p * measured)
-        }
-        (
-            VertexValue::Pose2(p),
-            Measurement::BearingRange2 {
-                bearing_rad,
-                range_m,
-                ..
-            },
-        ) => {
-            let local = Vector2::new(bearing_rad.cos() * range_m, bearing_rad.sin() * range_m);
-            VertexValue::Point2(p.transform_from(local))
-        }
-        (VertexValue::Pose3(p), Measurement::PointInBody3 { p_body, .. }) => {
-            VertexValue::Point3(se3_transform_from(&p, p_body))
-        }
-        _ => return None,
-    };
+    let predicted = predict_along(base, &edge.measurement)?;
     Some(to_variable(&predicted))
 }
 

@@ -36,7 +36,8 @@ use nalgebra::{Matrix3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vecto
 
 use super::error::IoError;
 use super::records::{
-    Edge, GraphFile, Measurement, Se2, Se3, Vertex, VertexSource, VertexValue, se3_transform_from,
+    Edge, GraphFile, Measurement, Se2, Se3, Vertex, VertexSource, VertexValue, predict_along,
+    se3_transform_from,
 };
 use crate::estimation::Key;
 
@@ -401,29 +402,9 @@ fn derive_initial_values(
         return;
     }
     let base = vertices[&from].value;
-    let value = match (base, m) {
-        (VertexValue::Pose2(p), Measurement::Pose2Between { measured, .. }) => {
-            VertexValue::Pose2(p.compose(measured))
-        }
-        (VertexValue::Pose3(p), Measurement::Pose3Between { measured, .. }) => {
-            VertexValue::Pose3(p * measured)
-        }
-        (
-            VertexValue::Pose2(p),
-            Measurement::BearingRange2 {
-                bearing_rad,
-                range_m,
-                ..
-            },
-        ) => {
-            let local = Vector2::new(bearing_rad.cos() * range_m, bearing_rad.sin() * range_m);
-            VertexValue::Point2(p.transform_from(local))
-        }
-        (VertexValue::Pose3(p), Measurement::PointInBody3 { p_body, .. }) => {
-            VertexValue::Point3(se3_transform_from(&p, p_body))
-        }
-        // Endpoint types were checked before; nothing sensible to derive otherwise.
-        _ => return,
+    // Endpoint types were checked before; nothing sensible to derive otherwise.
+    let Some(value) = predict_along(base, m) else {
+        return;
     };
     vertices.insert(to, derived(to, value));
 }

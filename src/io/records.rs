@@ -227,6 +227,34 @@ pub(crate) fn se3_transform_from(pose: &Se3, p_body: &Vector3<f64>) -> Vector3<f
     (pose * NPoint3::from(*p_body)).coords
 }
 
+/// The value of an edge's `to` vertex predicted from its `from` vertex through the measurement
+/// (odometry composed, a landmark placed at its sighting); `None` when the types do not fit.
+pub(crate) fn predict_along(base: VertexValue, m: &Measurement) -> Option<VertexValue> {
+    Some(match (base, m) {
+        (VertexValue::Pose2(p), Measurement::Pose2Between { measured, .. }) => {
+            VertexValue::Pose2(p.compose(measured))
+        }
+        (VertexValue::Pose3(p), Measurement::Pose3Between { measured, .. }) => {
+            VertexValue::Pose3(p * measured)
+        }
+        (
+            VertexValue::Pose2(p),
+            Measurement::BearingRange2 {
+                bearing_rad,
+                range_m,
+                ..
+            },
+        ) => {
+            let local = Vector2::new(bearing_rad.cos() * range_m, bearing_rad.sin() * range_m);
+            VertexValue::Point2(p.transform_from(local))
+        }
+        (VertexValue::Pose3(p), Measurement::PointInBody3 { p_body, .. }) => {
+            VertexValue::Point3(se3_transform_from(&p, p_body))
+        }
+        _ => return None,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
