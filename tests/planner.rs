@@ -4,7 +4,8 @@
 use nalgebra::Vector3;
 use sightline::estimation::{Key, Point3, UavPose, Values};
 use sightline::perception::{
-    Camera, ConeMetric, IdentificationMode, Los, LosStore, NotAcquired, ReidParams, assess,
+    Camera, ConeMetric, IdentificationMode, Los, LosDirection, LosStore, NotAcquired, ReidParams,
+    assess,
 };
 use sightline::planning::synthetic::{MapSpec, generate_map, random_candidates};
 use sightline::planning::{
@@ -196,6 +197,138 @@ fn behind_the_camera_and_out_of_range_have_their_reasons() {
             .gamma(None)
             .is_ok()
     );
+}
+
+/// A point at `range_m` from `p` along the LOS angles (h, v).
+fn along(p: &Vector3<f64>, h: f64, v: f64, range_m: f64) -> Vector3<f64> {
+    p + Vector3::new(v.cos() * h.cos(), v.cos() * h.sin(), v.sin()) * range_m
+}
+
+#[test]
+fn split_cone_on_directions_decides_exactly_as_the_angles_do() {
+    use rand::{Rng, SeedableRng};
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    // Pairs whose angle difference lands within 1e-9 rad of r_IMP (the fallback's territory).
+    let mut near_threshold = 0;
+    for r_imp_deg in [35.0, 5.0, 90.0, 150.0, 180.0] {
+        let reid = ReidParams {
+            r_imp_deg,
+            ..viewpoint()
+        };
+        let cone = reid.split_cone();
+        let r = r_imp_deg.to_radians();
+        for i in 0..40_000 {
+            let p = Vector3::new(
+                rng.random_range(-100.0..100.0),
+                rng.random_range(-100.0..100.0),
+                rng.random_range(0.0..30.0),
+            );
+            let (ha, va) = (rng.random_range(-PI..PI), rng.random_range(-1.5..1.5));
+            let a = along(&p, ha, va, rng.random_range(1.0..60.0));
+            // Exactly at, or a hair either side of, the threshold in one or both angles, across
+            // the ±180° wrap, vertical and degenerate directions, or anywhere.
+            let jitter = [0.0, 1e-15, -1e-15, 1e-12, -1e-12, 1e-9][i % 6];
+            let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            let b = match i % 8 {
+                0 => along(&p, ha + sign * (r + jitter), va, 20.0),
+                1 => along(
+                    &p,
+                    ha,
+                    (va + sign * (r + jitter)).clamp(-FRAC_PI_2, FRAC_PI_2),
+                    20.0,
+                ),
+                2 => along(
+                    &p,
+                    ha + sign * (r + jitter),
+                    (va - sign * (r + jitter)).clamp(-FRAC_PI_2, FRAC_PI_2),
+                    35.0,
+                ),
+                3 => along(&p, PI - rng.random_range(0.0..r.min(1.0)), va, 10.0),
+                4 => p + Vector3::new(0.0, 0.0, sign * 5.0),
+                5 => [
+                    p,
+                    p + Vector3::new(-3.0, 0.0, 1.0),
+                    p + Vector3::new(-3.0, -0.0, 1.0),
+                ][rng.random_range(0..3)],
+                _ => along(
+                    &p,
+                    rng.random_range(-PI..PI),
+                    rng.random_range(-1.5..1.5),
+                    rng.random_range(1.0..60.0),
+                ),
+            };
+            let (la, lb) = (Los::between(&p, &a), Los::between(&p, &b));
+            let want = reid.p_reidentified(&la, &[lb]) == 1.0;
+            let got = cone.contains(
+                &LosDirection::between(&p, &a),
+                &LosDirection::between(&p, &b),
+            );
+            assert_eq!(got, want, "r_imp {r_imp_deg}° pair {i}: {la:?} vs {lb:?}");
+            let mut dh = (la.horizontal_rad - lb.horizontal_rad).abs();
+            if dh > PI {
+                dh = 2.0 * PI - dh;
+            }
+            let dv = (la.vertical_rad - lb.vertical_rad).abs();
+            if (dh - r).abs() < 1e-9 || (dv - r).abs() < 1e-9 {
+                near_threshold += 1;
+            }
+        }
+    }
+    assert!(
+        near_threshold > 20_000,
+        "only {near_threshold} pairs near the threshold"
+    );
+}
+
+#[test]
+fn field_of_view_without_trigonometry_decides_exactly_as_the_angles_do() {
+    use rand::{Rng, SeedableRng};
+    use std::f64::consts::PI;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    for (h_deg, v_deg) in [
+        (45.0, 90.0),
+        (30.0, 20.0),
+        (90.0, 45.0),
+        (120.0, 90.0),
+        (180.0, 60.0),
+    ] {
+        let cam = Camera {
+            half_fov_horizontal_deg: h_deg,
+            half_fov_vertical_deg: v_deg,
+            ..Default::default()
+        };
+        let view = cam.view_test();
+        let (h, v) = (f64::to_radians(h_deg), f64::to_radians(v_deg));
+        for i in 0..40_000 {
+            let jitter = [0.0, 1e-15, -1e-15, 1e-12, -1e-12, 1e-9][i % 6];
+            let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            let (az, el) = match i % 5 {
+                0 => (sign * (h + jitter), rng.random_range(-v..v)),
+                1 => (rng.random_range(-h..h), sign * (v + jitter)),
+                2 => (sign * (h + jitter), sign * (v + jitter)),
+                3 => (PI * sign, rng.random_range(-1.6..1.6)),
+                _ => (rng.random_range(-PI..PI), rng.random_range(-1.6..1.6)),
+            };
+            let q = if i % 97 == 0 {
+                [
+                    Vector3::zeros(),
+                    Vector3::new(0.0, 0.0, 3.0),
+                    Vector3::new(0.0, 0.0, -3.0),
+                    Vector3::new(-2.0, 0.0, 0.0),
+                    Vector3::new(-2.0, -0.0, 1.0),
+                ][rng.random_range(0..5)]
+            } else {
+                Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin())
+                    * rng.random_range(0.5..80.0)
+            };
+            assert_eq!(
+                view.in_view(&cam, &q),
+                cam.in_view(&Camera::measure(&q)),
+                "fov ±{h_deg}°/±{v_deg}°, point {i}: {q:?}"
+            );
+        }
+    }
 }
 
 // ---------------------------------------------------------------- candidates

@@ -187,9 +187,54 @@ impl Camera {
             && m.elevation_rad.abs() <= self.half_fov_vertical_deg.to_radians()
     }
 
+    /// The field of view with its cosines precomputed, for [`ViewTest::in_view`].
+    pub fn view_test(&self) -> ViewTest {
+        let h = self.half_fov_horizontal_deg.to_radians();
+        let v = self.half_fov_vertical_deg.to_radians();
+        ViewTest {
+            cos_half_h: h.cos(),
+            cos_half_v: v.cos(),
+        }
+    }
+
     /// Whether a measurement is within detection range (edge included).
     pub fn in_range(&self, m: &CameraMeasurement) -> bool {
         m.range_m <= self.max_range_m
+    }
+}
+
+/// [`Camera::in_view`] on a camera-frame point without trigonometry: `|az| ≤ h ⟺ cos az ≥ cos h`
+/// for az ∈ [−π, π] and h ∈ (0, π] (so a half-FOV of 90° or more needs no special case), and
+/// `|el| ≤ v ⟺ cos el ≥ cos v` for el, v ∈ [0, π/2], with `cos az = x / hypot(x, y)` and
+/// `cos el = hypot(x, y) / ‖q‖`. Within a rounding band of an edge, and for degenerate points,
+/// it measures the angles and asks [`Camera::in_view`], so the answer is always that one.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ViewTest {
+    cos_half_h: f64,
+    cos_half_v: f64,
+}
+
+/// Below this squared length the cosines are not formed (the squares could underflow).
+const TINY_SQUARED: f64 = 1e-280;
+
+impl ViewTest {
+    /// Whether the camera-frame point `q_cam` is inside `camera`'s field of view (edges included).
+    #[inline]
+    pub fn in_view(&self, camera: &Camera, q_cam: &Vector3<f64>) -> bool {
+        let rho2 = q_cam.x * q_cam.x + q_cam.y * q_cam.y;
+        let n2 = rho2 + q_cam.z * q_cam.z;
+        if rho2 >= TINY_SQUARED {
+            let (rho, norm) = (rho2.sqrt(), n2.sqrt());
+            // "≥" at an edge is decided by the exact path: the band excludes equality.
+            let h = super::reid::decided(q_cam.x - self.cos_half_h * rho, rho);
+            let v = super::reid::decided(rho - self.cos_half_v * norm, norm);
+            match (h, v) {
+                (Some(false), _) | (_, Some(false)) => return false,
+                (Some(true), Some(true)) => return true,
+                _ => {}
+            }
+        }
+        camera.in_view(&Camera::measure(q_cam))
     }
 }
 

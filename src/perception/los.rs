@@ -20,7 +20,11 @@ pub struct Los {
 impl Los {
     /// The LOS from `p_world` (camera or body position) to the landmark at `l_world`.
     pub fn between(p_world: &Vector3<f64>, l_world: &Vector3<f64>) -> Los {
-        let r = l_world - p_world;
+        Los::from_offset(&(l_world - p_world))
+    }
+
+    /// The LOS along `r = l − p` (what [`Los::between`] computes after the subtraction).
+    pub fn from_offset(r: &Vector3<f64>) -> Los {
         Los {
             horizontal_rad: r.y.atan2(r.x),
             vertical_rad: r.z.atan2(r.x.hypot(r.y)),
@@ -33,6 +37,59 @@ impl Los {
         let (sv, cv) = self.vertical_rad.sin_cos();
         let (sh, ch) = self.horizontal_rad.sin_cos();
         Vector3::new(cv * ch, cv * sh, sv)
+    }
+}
+
+/// Below this squared length a direction's cosines are not formed (the squares could underflow);
+/// comparisons against it then always take the exact angle path.
+const TINY_SQUARED: f64 = 1e-280;
+
+/// A LOS kept as the cosine and sine of each of its two angles, formed with square roots only, so
+/// that the γ pass compares directions without trigonometry ([`crate::perception::SplitCone`]).
+/// [`LosDirection::angles`] is the [`Los`] of [`Los::between`] for the same points, bit for bit,
+/// for the exact fallback near a threshold.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LosDirection {
+    /// `r = l − p`, metres (world frame, ENU).
+    pub offset_m: Vector3<f64>,
+    /// `(cos λ_H, sin λ_H) = (r_x, r_y) / hypot(r_x, r_y)`; NaN when `r` is (nearly) vertical.
+    pub horizontal: [f64; 2],
+    /// `(cos λ_V, sin λ_V) = (hypot(r_x, r_y), r_z) / ‖r‖`; NaN when `r` is (nearly) zero.
+    pub vertical: [f64; 2],
+}
+
+impl LosDirection {
+    /// The LOS from `p_world` to `l_world`.
+    pub fn between(p_world: &Vector3<f64>, l_world: &Vector3<f64>) -> LosDirection {
+        LosDirection::from_offset(l_world - p_world)
+    }
+
+    /// The LOS along `r = l − p`.
+    pub fn from_offset(r: Vector3<f64>) -> LosDirection {
+        let rho2 = r.x * r.x + r.y * r.y;
+        let n2 = rho2 + r.z * r.z;
+        let horizontal = if rho2 >= TINY_SQUARED {
+            let inv = 1.0 / rho2.sqrt();
+            [r.x * inv, r.y * inv]
+        } else {
+            [f64::NAN; 2]
+        };
+        let vertical = if n2 >= TINY_SQUARED {
+            let inv = 1.0 / n2.sqrt();
+            [rho2.sqrt() * inv, r.z * inv]
+        } else {
+            [f64::NAN; 2]
+        };
+        LosDirection {
+            offset_m: r,
+            horizontal,
+            vertical,
+        }
+    }
+
+    /// The angles, exactly as [`Los::between`] gives them.
+    pub fn angles(&self) -> Los {
+        Los::from_offset(&self.offset_m)
     }
 }
 
@@ -95,6 +152,27 @@ impl LosStore {
                 estimate
                     .get::<UavPose>(k)
                     .map(|x| Los::between(&x.p_world, &l))
+            })
+            .collect()
+    }
+
+    /// [`Self::preserved`] as directions, without trigonometry (the γ pass's split test).
+    pub fn preserved_directions(
+        &self,
+        landmark: Key,
+        estimate: &Values,
+    ) -> Result<Vec<LosDirection>, EstimationError> {
+        let poses = self.poses(landmark);
+        if poses.is_empty() {
+            return Ok(Vec::new());
+        }
+        let l = estimate.get::<Point3>(landmark)?.0;
+        poses
+            .iter()
+            .map(|&k| {
+                estimate
+                    .get::<UavPose>(k)
+                    .map(|x| LosDirection::between(&x.p_world, &l))
             })
             .collect()
     }

@@ -10,11 +10,11 @@ pub mod camera;
 pub mod los;
 pub mod reid;
 
-pub use camera::{Camera, CameraFrame, CameraMeasurement, CameraMount};
-pub use los::{Los, LosStore};
+pub use camera::{Camera, CameraFrame, CameraMeasurement, CameraMount, ViewTest};
+pub use los::{Los, LosDirection, LosStore};
 pub use reid::{
-    Assessment, ConeMetric, IdentificationMode, NotAcquired, RangeRatio, ReidParams, assess,
-    assess_in,
+    Assessment, ConeMetric, IdentificationMode, NotAcquired, RangeRatio, ReidParams, SplitCone,
+    assess, assess_in,
 };
 
 /// Errors of the perception layer: invalid configuration.

@@ -3,7 +3,7 @@
 use nalgebra::Vector3;
 
 use super::camera::{Camera, CameraFrame, CameraMeasurement};
-use super::los::Los;
+use super::los::{Los, LosDirection};
 use super::{PerceptionError, check};
 use crate::estimation::{UavPose, wrap_angle};
 
@@ -117,6 +117,11 @@ impl ReidParams {
         Ok(())
     }
 
+    /// The split cone of these parameters, for [`SplitCone::contains`].
+    pub fn split_cone(&self) -> SplitCone {
+        SplitCone::new(self.r_imp_deg)
+    }
+
     /// Angular distance between two LOS under the configured metric, radians.
     pub fn angular_distance(&self, a: &Los, b: &Los) -> f64 {
         match self.metric {
@@ -178,6 +183,81 @@ impl ReidParams {
                     .fold(0.0, f64::max)
             }
         }
+    }
+}
+
+/// How close (in cosine) a fast comparison may come to its threshold before the exact angle test
+/// decides instead. Rounding moves the cosines and the angles by ~1e-15; the band is far wider, so
+/// outside it both tests agree, and inside it the angle test is the answer.
+pub(crate) const COSINE_BAND: f64 = 1e-12;
+
+/// Decides `c > threshold` from `d = c − threshold` (scaled by `scale`), or `None` when `d` is
+/// within the band or not a number.
+#[inline]
+pub(crate) fn decided(d: f64, scale: f64) -> Option<bool> {
+    let band = COSINE_BAND * scale;
+    if d > band {
+        Some(true)
+    } else if d < -band {
+        Some(false)
+    } else {
+        None
+    }
+}
+
+/// The split cone test of `viewpoint` mode (`|wrap(λ_H − λ_H,s)| < r_IMP` and
+/// `|λ_V − λ_V,s| < r_IMP`) on [`LosDirection`]s, with `cos r_IMP` precomputed: since both
+/// differences lie in [−π, π] and r_IMP in (0, π], `|Δ| < r_IMP ⟺ cos Δ > cos r_IMP`, and
+/// `cos Δ` is a dot product of the two unit 2-vectors. Within [`COSINE_BAND`] of the threshold
+/// (and for degenerate directions) the angles decide, so the answer is the angle test's exactly.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SplitCone {
+    r_imp_rad: f64,
+    cos_r_imp: f64,
+}
+
+impl SplitCone {
+    /// The cone of half-angle `r_imp_deg`.
+    pub fn new(r_imp_deg: f64) -> Self {
+        let r_imp_rad = r_imp_deg.to_radians();
+        SplitCone {
+            r_imp_rad,
+            cos_r_imp: r_imp_rad.cos(),
+        }
+    }
+
+    /// Whether `los` lies inside the cone around `preserved`.
+    #[inline]
+    pub fn contains(&self, los: &LosDirection, preserved: &LosDirection) -> bool {
+        let (a, b) = (los, preserved);
+        let ch = a.horizontal[0] * b.horizontal[0] + a.horizontal[1] * b.horizontal[1];
+        let h = match decided(ch - self.cos_r_imp, 1.0) {
+            Some(h) => h,
+            None => {
+                let mut dh = a.angles().horizontal_rad - b.angles().horizontal_rad;
+                if dh > std::f64::consts::PI {
+                    dh -= std::f64::consts::TAU;
+                } else if dh <= -std::f64::consts::PI {
+                    dh += std::f64::consts::TAU;
+                }
+                dh.abs() < self.r_imp_rad
+            }
+        };
+        if !h {
+            return false;
+        }
+        let cv = a.vertical[0] * b.vertical[0] + a.vertical[1] * b.vertical[1];
+        match decided(cv - self.cos_r_imp, 1.0) {
+            Some(v) => v,
+            None => (a.angles().vertical_rad - b.angles().vertical_rad).abs() < self.r_imp_rad,
+        }
+    }
+
+    /// Whether `los` lies inside the cone around any of the `preserved` LOS.
+    pub fn contains_any(&self, los: &LosDirection, preserved: &[&[LosDirection]]) -> bool {
+        preserved
+            .iter()
+            .any(|s| s.iter().any(|p| self.contains(los, p)))
     }
 }
 

@@ -15,7 +15,9 @@ use super::fast::forward_pass;
 use super::marginal::{MarginalSource, SparseInformation};
 use super::naive::naive_pass;
 use super::params::{Objective, PlannerParams};
-use super::predict::{GammaOracle, MapLandmark, MostLikely, Prediction, in_reach, predict};
+use super::predict::{
+    Directions, GammaOracle, MapLandmark, MostLikely, Prediction, in_reach, predict,
+};
 use super::report::{CandidateReport, CostTerms, PlanReport, StepReport};
 use crate::estimation::{Key, KeyKind, UavPose, Values, Variable};
 use crate::perception::{IdentificationMode, LosStore};
@@ -161,20 +163,47 @@ impl Planner {
             });
         }
         let start = *belief.estimate.get::<UavPose>(belief.current_pose)?;
-        let mut map = Vec::new();
-        for (k, v) in belief.estimate.iter() {
-            if let (KeyKind::Landmark, Variable::Point3(p)) = (k.kind, v) {
-                map.push(MapLandmark {
-                    key: k,
-                    p_world: p.0,
-                    preserved: belief.preserved.preserved(k, belief.estimate)?,
-                });
-            }
-        }
         let expanded: Vec<Vec<UavPose>> = candidates
             .iter()
             .map(|c| c.expand(&start, params.step_length_m))
             .collect::<Result<_, _>>()?;
+        let mut map: Vec<MapLandmark> = belief
+            .estimate
+            .iter()
+            .filter_map(|(k, v)| match (k.kind, v) {
+                (KeyKind::Landmark, Variable::Point3(p)) => Some(MapLandmark {
+                    key: k,
+                    p_world: p.0,
+                    preserved: Vec::new(),
+                    directions: Vec::new(),
+                }),
+                _ => None,
+            })
+            .collect();
+        let reaches: Vec<Vec<usize>> = expanded
+            .par_iter()
+            .map(|poses| in_reach(&map, poses, params.camera.max_range_m))
+            .collect();
+        // Preserved LOS only for landmarks some candidate can reach: the rest are never asked
+        // about, and their LOS would cost time in proportion to the SLAM history.
+        let mut wanted = vec![false; map.len()];
+        for &j in reaches.iter().flatten() {
+            wanted[j] = true;
+        }
+        let directions = Directions::for_params(&params.reid).is_some();
+        map.par_iter_mut()
+            .zip(wanted.par_iter())
+            .filter(|(_, w)| **w)
+            .try_for_each(|(lm, _)| {
+                if directions {
+                    lm.directions = belief
+                        .preserved
+                        .preserved_directions(lm.key, belief.estimate)?;
+                } else {
+                    lm.preserved = belief.preserved.preserved(lm.key, belief.estimate)?;
+                }
+                Ok::<(), crate::estimation::EstimationError>(())
+            })?;
         let soft = params.reid.mode == IdentificationMode::ViewpointSoft;
         let draws = soft.then(|| {
             let steps = expanded.iter().map(Vec::len).max().unwrap_or(1).max(1);
@@ -194,8 +223,8 @@ impl Planner {
         // γ pass per candidate (geometry only), in parallel.
         let works: Vec<Work> = expanded
             .into_par_iter()
-            .map(|poses| {
-                let reach = in_reach(&map, &poses, params.camera.max_range_m);
+            .zip(reaches.into_par_iter())
+            .map(|(poses, reach)| {
                 let nominal = predict(&start, &poses, &map, &reach, params, &mut MostLikely);
                 let outcomes = match &draws {
                     None => Vec::new(),

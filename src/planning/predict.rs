@@ -7,8 +7,11 @@ use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3};
 use super::params::{ObservationNoise, OdometryNoise, PlannerParams};
 use super::report::{InstanceObservation, ObservationReport};
 use crate::estimation::factors::{predict_between_uav, predict_range_azimuth_elevation};
+use crate::estimation::geometry::CameraExtrinsic;
 use crate::estimation::{Key, UavPose};
-use crate::perception::{Camera, IdentificationMode, Los, NotAcquired, assess_in};
+use crate::perception::{
+    Camera, ConeMetric, IdentificationMode, Los, LosDirection, NotAcquired, ReidParams, SplitCone,
+};
 
 /// 3×4 block (observation rows × pose tangent).
 pub(crate) type M34 = SMatrix<f64, 3, 4>;
@@ -42,13 +45,31 @@ pub(crate) fn observation_jacobians(
     camera: &Camera,
     noise: &ObservationNoise,
 ) -> Option<(M34, Matrix3<f64>)> {
-    let pred = predict_range_azimuth_elevation(x, l, &camera.mount.extrinsic()).ok()?;
-    let w = Matrix3::from_diagonal(&Vector3::new(
-        1.0 / noise.range_m,
-        1.0 / noise.azimuth_deg.to_radians(),
-        1.0 / noise.elevation_deg.to_radians(),
-    ));
-    Some((w * pred.h_pose, w * pred.h_landmark))
+    ObservationModel::new(camera, noise).jacobians(x, l)
+}
+
+/// The observation model with its extrinsic and whitening computed once (not per observation).
+struct ObservationModel {
+    extrinsic: CameraExtrinsic,
+    whiten: Matrix3<f64>,
+}
+
+impl ObservationModel {
+    fn new(camera: &Camera, noise: &ObservationNoise) -> Self {
+        ObservationModel {
+            extrinsic: camera.mount.extrinsic(),
+            whiten: Matrix3::from_diagonal(&Vector3::new(
+                1.0 / noise.range_m,
+                1.0 / noise.azimuth_deg.to_radians(),
+                1.0 / noise.elevation_deg.to_radians(),
+            )),
+        }
+    }
+
+    fn jacobians(&self, x: &UavPose, l: &Vector3<f64>) -> Option<(M34, Matrix3<f64>)> {
+        let pred = predict_range_azimuth_elevation(x, l, &self.extrinsic).ok()?;
+        Some((self.whiten * pred.h_pose, self.whiten * pred.h_landmark))
+    }
 }
 
 /// What a predicted observation constrains.
@@ -94,8 +115,73 @@ pub(crate) struct Prediction {
 pub(crate) struct MapLandmark {
     pub key: Key,
     pub p_world: Vector3<f64>,
-    /// Preserved LOS of the SLAM history, from the current estimate.
+    /// Preserved LOS of the SLAM history, from the current estimate, as angles (filled when the
+    /// γ pass uses [`Angles`]).
     pub preserved: Vec<Los>,
+    /// The same as directions (filled when the γ pass uses [`Directions`]).
+    pub directions: Vec<LosDirection>,
+}
+
+/// How the γ pass represents a LOS and decides re-identification against preserved ones.
+pub(crate) trait LosModel {
+    /// The representation of one LOS.
+    type Los: Copy;
+    /// The LOS from `p` to `l`.
+    fn between(&self, p: &Vector3<f64>, l: &Vector3<f64>) -> Self::Los;
+    /// A map landmark's preserved LOS in this representation.
+    fn preserved<'m>(&self, lm: &'m MapLandmark) -> &'m [Self::Los];
+    /// The probability of re-identification of an in-view, in-range observation along `los`.
+    fn p_reidentified(&self, los: &Self::Los, preserved: &[&[Self::Los]]) -> f64;
+}
+
+/// LOS as angles: every mode and metric, by [`ReidParams::p_reidentified_in`].
+pub(crate) struct Angles<'a>(pub &'a ReidParams);
+
+impl LosModel for Angles<'_> {
+    type Los = Los;
+    fn between(&self, p: &Vector3<f64>, l: &Vector3<f64>) -> Los {
+        Los::between(p, l)
+    }
+    fn preserved<'m>(&self, lm: &'m MapLandmark) -> &'m [Los] {
+        &lm.preserved
+    }
+    fn p_reidentified(&self, los: &Los, preserved: &[&[Los]]) -> f64 {
+        self.0.p_reidentified_in(los, preserved)
+    }
+}
+
+/// LOS as directions, without trigonometry: `ideal` (no cone), and `viewpoint` with the split
+/// metric ([`SplitCone`], the same decisions as the angles').
+pub(crate) struct Directions(Option<SplitCone>);
+
+impl Directions {
+    /// The direction model for `reid`, if it covers that mode and metric.
+    pub(crate) fn for_params(reid: &ReidParams) -> Option<Directions> {
+        match (reid.mode, reid.metric) {
+            (IdentificationMode::Ideal, _) => Some(Directions(None)),
+            (IdentificationMode::Viewpoint, ConeMetric::Split) => {
+                Some(Directions(Some(reid.split_cone())))
+            }
+            _ => None,
+        }
+    }
+}
+
+impl LosModel for Directions {
+    type Los = LosDirection;
+    fn between(&self, p: &Vector3<f64>, l: &Vector3<f64>) -> LosDirection {
+        LosDirection::between(p, l)
+    }
+    fn preserved<'m>(&self, lm: &'m MapLandmark) -> &'m [LosDirection] {
+        &lm.directions
+    }
+    fn p_reidentified(&self, los: &LosDirection, preserved: &[&[LosDirection]]) -> f64 {
+        match &self.0 {
+            None => 1.0,
+            Some(cone) if cone.contains_any(los, preserved) => 1.0,
+            Some(_) => 0.0,
+        }
+    }
 }
 
 /// Decides γ where the probability is strictly between 0 and 1 (the soft mode).
@@ -114,9 +200,9 @@ impl GammaOracle for MostLikely {
     }
 }
 
-struct Instance {
+struct Instance<L> {
     landmark: usize,
-    los: Vec<Los>,
+    los: Vec<L>,
 }
 
 /// Landmarks within detection range of at least one nominal position (indices into `map`).
@@ -148,9 +234,36 @@ pub(crate) fn predict(
     params: &PlannerParams,
     oracle: &mut dyn GammaOracle,
 ) -> Prediction {
+    match Directions::for_params(&params.reid) {
+        Some(d) => predict_with(&d, start, poses, map, reach, params, oracle),
+        None => predict_with(
+            &Angles(&params.reid),
+            start,
+            poses,
+            map,
+            reach,
+            params,
+            oracle,
+        ),
+    }
+}
+
+fn predict_with<M: LosModel>(
+    model: &M,
+    start: &UavPose,
+    poses: &[UavPose],
+    map: &[MapLandmark],
+    reach: &[usize],
+    params: &PlannerParams,
+    oracle: &mut dyn GammaOracle,
+) -> Prediction {
     let hard_or_soft = params.reid.mode != IdentificationMode::Ideal;
-    let mut planned: Vec<Vec<Los>> = vec![Vec::new(); reach.len()];
-    let mut instances: Vec<Instance> = Vec::new();
+    let camera = &params.camera;
+    let view = camera.view_test();
+    let observe = ObservationModel::new(camera, &params.observation);
+    let r2 = camera.max_range_m * camera.max_range_m;
+    let mut planned: Vec<Vec<M::Los>> = vec![Vec::new(); reach.len()];
+    let mut instances: Vec<Instance<M::Los>> = Vec::new();
     let mut old_slot: Vec<Option<usize>> = vec![None; reach.len()];
     let mut old_order: Vec<usize> = Vec::new();
     let mut steps = Vec::with_capacity(poses.len());
@@ -160,51 +273,47 @@ pub(crate) fn predict(
         let (odo_prev, odo_next) = odometry_jacobians(&prev, x, &params.odometry);
         let mut observations = Vec::new();
         let mut reports = Vec::with_capacity(reach.len());
-        let frame = params.camera.frame(x);
-        let r2 = params.camera.max_range_m * params.camera.max_range_m;
+        let frame = camera.frame(x);
         for (r, &j) in reach.iter().enumerate() {
             let lm = &map[j];
-            // Range first (DESIGN §3 condition 2), without any trigonometry.
-            if (lm.p_world - frame.t_world_cam).norm_squared() > r2 {
-                reports.push(ObservationReport {
-                    landmark: lm.key,
-                    gamma: false,
-                    reason: Some(NotAcquired::OutOfRange),
-                    p_reidentified: 0.0,
-                    instance: None,
-                });
-                continue;
-            }
-            let a = assess_in(
-                &params.reid,
-                &params.camera,
-                &frame,
-                &x.p_world,
-                &lm.p_world,
-                &[&lm.preserved, &planned[r]],
-            );
             let mut report = ObservationReport {
                 landmark: lm.key,
                 gamma: false,
                 reason: None,
-                p_reidentified: a.p_reidentified,
+                p_reidentified: 0.0,
                 instance: None,
             };
-            // Straight above or below the camera the azimuth is undefined: no usable measurement.
-            let visible = a.visible.and_then(|_| {
-                observation_jacobians(x, &lm.p_world, &params.camera, &params.observation)
-                    .ok_or(NotAcquired::OutOfView)
-            });
+            // Range first (DESIGN §3 condition 2): the squared distance, then the camera-frame
+            // range as `Camera::in_range` measures it; then the field of view.
+            let visible = if (lm.p_world - frame.t_world_cam).norm_squared() > r2 {
+                Err(NotAcquired::OutOfRange)
+            } else {
+                let q = frame.to_camera(&lm.p_world);
+                // As `Camera::in_range`: a NaN range is out of range.
+                let in_range = q.norm() <= camera.max_range_m;
+                if !in_range {
+                    Err(NotAcquired::OutOfRange)
+                } else if !view.in_view(camera, &q) {
+                    Err(NotAcquired::OutOfView)
+                } else {
+                    // Straight above or below the camera the azimuth is undefined: no usable
+                    // measurement.
+                    observe
+                        .jacobians(x, &lm.p_world)
+                        .ok_or(NotAcquired::OutOfView)
+                }
+            };
             let (h_pose, h_l) = match visible {
                 Ok(j) => j,
                 Err(reason) => {
                     report.reason = Some(reason);
-                    report.p_reidentified = 0.0;
                     reports.push(report);
                     continue;
                 }
             };
-            let p = a.p_reidentified;
+            let los = model.between(&x.p_world, &lm.p_world);
+            let p = model.p_reidentified(&los, &[model.preserved(lm), &planned[r]]);
+            report.p_reidentified = p;
             let hit = p >= 1.0 || (p > 0.0 && oracle.decide(t, j, false, p));
             if hit {
                 let slot = *old_slot[r].get_or_insert_with(|| {
@@ -217,7 +326,7 @@ pub(crate) fn predict(
                     h_pose,
                     h_l,
                 });
-                planned[r].push(a.los);
+                planned[r].push(los);
                 report.gamma = true;
             } else {
                 report.reason = Some(NotAcquired::NotReidentified);
@@ -228,7 +337,7 @@ pub(crate) fn predict(
                         .enumerate()
                         .filter(|(_, i)| i.landmark == j)
                     {
-                        let pi = params.reid.p_reidentified(&a.los, &inst.los);
+                        let pi = model.p_reidentified(&los, &[&inst.los]);
                         if pi >= 1.0 || (pi > 0.0 && oracle.decide(t, j, true, pi)) {
                             matched = Some(i);
                             break;
@@ -244,7 +353,7 @@ pub(crate) fn predict(
                             (instances.len() - 1, true)
                         }
                     };
-                    instances[id].los.push(a.los);
+                    instances[id].los.push(los);
                     observations.push(PredictedObservation {
                         target: Target::Instance(id),
                         spawn,
@@ -310,6 +419,61 @@ mod tests {
             }
         }
         out
+    }
+
+    #[test]
+    fn directions_and_angles_give_the_same_gamma_pass() {
+        use crate::planning::synthetic::{MapSpec, generate_map, random_candidates};
+        let params = PlannerParams::default();
+        let spec = MapSpec {
+            keyframes: 600,
+            landmarks: 80,
+            area_m: 200.0,
+            ..MapSpec::default()
+        };
+        let map = generate_map(&spec, &params, 3).unwrap();
+        let est = &map.estimate;
+        let landmarks: Vec<MapLandmark> = (0..spec.landmarks as u64)
+            .map(|j| {
+                let key = Key::landmark(j);
+                MapLandmark {
+                    key,
+                    p_world: est.get::<crate::estimation::Point3>(key).unwrap().0,
+                    preserved: map.preserved.preserved(key, est).unwrap(),
+                    directions: map.preserved.preserved_directions(key, est).unwrap(),
+                }
+            })
+            .collect();
+        let start = *est.get::<UavPose>(map.current_pose).unwrap();
+        let mut reidentified = 0;
+        for mode in [IdentificationMode::Viewpoint, IdentificationMode::Ideal] {
+            let p = PlannerParams {
+                reid: ReidParams {
+                    mode,
+                    ..params.reid
+                },
+                ..params
+            };
+            let d = Directions::for_params(&p.reid).unwrap();
+            for c in random_candidates(&start, 40, 30, p.step_length_m, 4) {
+                let poses = c.expand(&start, p.step_length_m).unwrap();
+                let reach = in_reach(&landmarks, &poses, p.camera.max_range_m);
+                let a = predict_with(
+                    &Angles(&p.reid),
+                    &start,
+                    &poses,
+                    &landmarks,
+                    &reach,
+                    &p,
+                    &mut MostLikely,
+                );
+                let b = predict_with(&d, &start, &poses, &landmarks, &reach, &p, &mut MostLikely);
+                assert_eq!(a.gammas, b.gammas, "{}", c.name);
+                assert_eq!((a.old, a.n_instances), (b.old, b.n_instances), "{}", c.name);
+                reidentified += a.gammas.iter().flatten().filter(|o| o.gamma).count();
+            }
+        }
+        assert!(reidentified > 1000, "{reidentified}");
     }
 
     #[test]
