@@ -446,6 +446,53 @@ fn fast_path_equals_naive_refactorisation_on_seeded_random_maps() {
 }
 
 #[test]
+fn lap_surveys_of_any_size_pose_the_same_planning_problem() {
+    // The benchmark's flatness sweep relies on this: maps of 1,000 and 3,000 keyframes end at the
+    // same pose with the same recent history, and their γ passes agree decision for decision.
+    let params = PlannerParams::default();
+    let maps: Vec<_> = [1000, 3000]
+        .into_iter()
+        .map(|kf| generate_map(&MapSpec::bench(kf, 60), &params, 3).unwrap())
+        .collect();
+    let last = |m: &sightline::planning::synthetic::SyntheticMap, back: u64| {
+        let i = m.current_pose.index - back;
+        *m.estimate.get::<UavPose>(Key::pose(i)).unwrap()
+    };
+    for back in [0, 1, 500, 999] {
+        assert_eq!(last(&maps[0], back), last(&maps[1], back), "{back} back");
+    }
+    assert!(maps[1].observations > 2 * maps[0].observations);
+    let start = last(&maps[0], 0);
+    assert!(
+        start.p_world.xy().norm() < 1e-9,
+        "ends at the centre: {start:?}"
+    );
+    let candidates = random_candidates(&start, 8, 30, params.step_length_m, 5);
+    let goal = Vector3::new(0.0, 0.0, 10.0);
+    let reports: Vec<_> = maps
+        .iter()
+        .map(|m| {
+            let belief = Belief {
+                estimate: &m.estimate,
+                current_pose: m.current_pose,
+                preserved: &m.preserved,
+                marginals: &m.information,
+            };
+            Planner::plan(&belief, &candidates, goal, &params).unwrap()
+        })
+        .collect();
+    let mut reidentified = 0;
+    for c in &reports[0].ranked {
+        let d = reports[1].candidate(&c.name).unwrap();
+        for (a, b) in c.steps.iter().zip(&d.steps) {
+            assert_eq!(a.observations, b.observations, "{} step {}", c.name, a.step);
+        }
+        reidentified += c.reidentified_steps.len();
+    }
+    assert!(reidentified > 20, "{reidentified}");
+}
+
+#[test]
 fn trailing_factor_marginal_equals_the_dense_inverse() {
     let params = PlannerParams::default();
     let map = small_map(7, &params);

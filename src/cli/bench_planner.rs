@@ -5,6 +5,19 @@
 //! landmarks and the newest pose ordered last) is built beforehand and reported apart; the
 //! planning time covers the γ pass, the joint-marginal recovery from that factor and every
 //! candidate's evaluation. Each figure is the best of `--repeats` runs.
+//!
+//! The maps (`--survey laps`, the default) are [`MapSpec::bench`]: 200 landmarks on a 420 m
+//! square (about 20 in reach of a candidate), surveyed by identical laps over its central 160 m
+//! (rows and columns 40 m apart, 960 keyframes a lap) that end at the same planning point, the
+//! centre. Every map of at least one lap (all of the sweep's) thus holds the same recent
+//! history, and has seen every landmark from every direction it will ever see it from: the
+//! candidates, their γ pass and their fast-path work are the same, and a bigger map only adds
+//! earlier laps (a longer odometry chain, more observations and loop closures, more preserved LOS
+//! per landmark, a bigger factor). The flatness sweep thus changes the graph and nothing else; the
+//! per-map counts of landmarks in reach, re-identifications, new-instance observations and
+//! involved landmarks are printed (and in the JSON, `work_by_keyframes`) to show it.
+//! `--survey lawnmower` is the earlier layout (310 m square, a lawnmower cut wherever the
+//! keyframes run out): there the maps of the sweep pose different planning problems.
 
 use std::collections::BTreeMap;
 use std::process::ExitCode;
@@ -45,6 +58,11 @@ pub struct BenchPlannerArgs {
     /// Runs per timing (the best is reported).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
+    /// Survey of the maps: `laps` (the default: every map ends at the same planning point with the
+    /// same recent history) or `lawnmower` (the earlier layout, cut wherever the keyframes run
+    /// out, so maps of different sizes pose different planning problems).
+    #[arg(long, default_value = "laps", value_parser = ["laps", "lawnmower"])]
+    survey: String,
     /// Seed of the map and the candidates.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -62,10 +80,14 @@ fn setup(
     params: &PlannerParams,
     keyframes: usize,
 ) -> anyhow::Result<Setup> {
-    let spec = MapSpec {
-        keyframes,
-        landmarks: args.landmarks,
-        ..MapSpec::default()
+    let spec = if args.survey == "lawnmower" {
+        MapSpec {
+            keyframes,
+            landmarks: args.landmarks,
+            ..MapSpec::default()
+        }
+    } else {
+        MapSpec::bench(keyframes, args.landmarks)
     };
     let map = generate_map(&spec, params, args.seed).context("generating the map")?;
     let mut trailing = vec![map.current_pose];
@@ -115,6 +137,44 @@ fn plan_timed(
     Ok((best, report.expect("at least one run")))
 }
 
+/// What the candidates of one plan do, averaged per candidate: the work the timing covers.
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+struct Work {
+    landmarks_in_reach: f64,
+    reidentifications: f64,
+    new_instance_observations: f64,
+    involved_landmarks: usize,
+}
+
+fn work(report: &PlanReport) -> Work {
+    let n = report.ranked.len().max(1) as f64;
+    let per = |f: &dyn Fn(&sightline::planning::ObservationReport) -> bool| {
+        report
+            .ranked
+            .iter()
+            .map(|c| {
+                c.steps
+                    .iter()
+                    .flat_map(|s| &s.observations)
+                    .filter(|o| f(o))
+                    .count() as f64
+            })
+            .sum::<f64>()
+            / n
+    };
+    Work {
+        landmarks_in_reach: report
+            .ranked
+            .iter()
+            .map(|c| c.steps.first().map_or(0, |s| s.observations.len()) as f64)
+            .sum::<f64>()
+            / n,
+        reidentifications: per(&|o| o.gamma),
+        new_instance_observations: per(&|o| o.instance.is_some()),
+        involved_landmarks: report.involved.len().saturating_sub(1),
+    }
+}
+
 /// Runs the subcommand.
 pub fn run(args: BenchPlannerArgs) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(
@@ -132,37 +192,12 @@ pub fn run(args: BenchPlannerArgs) -> anyhow::Result<ExitCode> {
     main.factored.joint_covariance(&report.involved)?;
     let marginal_ms = t.elapsed().as_secs_f64() * 1e3;
     let per_candidate_us = total_ms * 1e3 / args.candidates as f64;
-    let n = args.candidates as f64;
-    let reach = report
-        .ranked
-        .iter()
-        .map(|c| c.steps[0].observations.len() as f64)
-        .sum::<f64>()
-        / n;
-    let reid = report
-        .ranked
-        .iter()
-        .map(|c| {
-            c.steps
-                .iter()
-                .flat_map(|s| &s.observations)
-                .filter(|o| o.gamma)
-                .count() as f64
-        })
-        .sum::<f64>()
-        / n;
-    let inst = report
-        .ranked
-        .iter()
-        .map(|c| {
-            c.steps
-                .iter()
-                .flat_map(|s| &s.observations)
-                .filter(|o| o.instance.is_some())
-                .count() as f64
-        })
-        .sum::<f64>()
-        / n;
+    let main_work = work(&report);
+    let (reach, reid, inst) = (
+        main_work.landmarks_in_reach,
+        main_work.reidentifications,
+        main_work.new_instance_observations,
+    );
 
     // Naive re-factorisation on a subset.
     let subset: Vec<Candidate> = main
@@ -194,18 +229,20 @@ pub fn run(args: BenchPlannerArgs) -> anyhow::Result<ExitCode> {
 
     let mut by_kf: BTreeMap<String, f64> = BTreeMap::new();
     let mut fact_by_kf: BTreeMap<String, f64> = BTreeMap::new();
+    let mut work_by_kf: BTreeMap<String, Work> = BTreeMap::new();
+    let mut sweep_rows = Vec::new();
     for &kf in &args.sweep {
-        let (ms, fact) = if kf == args.keyframes {
-            (total_ms, main.factorization_ms)
+        let (ms, fact, w) = if kf == args.keyframes {
+            (total_ms, main.factorization_ms, main_work)
         } else {
             let s = setup(&args, &params, kf)?;
-            (
-                plan_timed(&s, &params, goal, args.repeats)?.0,
-                s.factorization_ms,
-            )
+            let (ms, r) = plan_timed(&s, &params, goal, args.repeats)?;
+            (ms, s.factorization_ms, work(&r))
         };
         by_kf.insert(kf.to_string(), ms);
         fact_by_kf.insert(kf.to_string(), fact);
+        work_by_kf.insert(kf.to_string(), w);
+        sweep_rows.push((kf, ms, fact, w));
     }
     let sweep: Vec<f64> = by_kf.values().copied().collect();
     let flatness = sweep.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
@@ -222,6 +259,7 @@ pub fn run(args: BenchPlannerArgs) -> anyhow::Result<ExitCode> {
             "naive_per_candidate_us": naive_per_candidate_us,
             "naive_candidates": subset.len(),
             "factorization_ms_by_keyframes": fact_by_kf,
+            "work_by_keyframes": work_by_kf,
             "flatness_ratio": flatness,
             "candidates": args.candidates,
             "steps": args.steps,
@@ -232,6 +270,7 @@ pub fn run(args: BenchPlannerArgs) -> anyhow::Result<ExitCode> {
             "reidentifications_per_candidate": reid,
             "new_instance_observations_per_candidate": inst,
             "threads": threads,
+            "survey": args.survey,
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
@@ -240,8 +279,8 @@ pub fn run(args: BenchPlannerArgs) -> anyhow::Result<ExitCode> {
             args.candidates, args.steps, args.landmarks, args.keyframes, threads
         );
         println!(
-            "  mode {:?}, new instances {}, r_IMP {}°",
-            params.reid.mode, params.model_new_instances, params.reid.r_imp_deg
+            "  mode {:?}, new instances {}, r_IMP {}°, survey {}",
+            params.reid.mode, params.model_new_instances, params.reid.r_imp_deg, args.survey
         );
         println!(
             "  landmarks in reach per candidate   {reach:.1} (union over all candidates: {})",
@@ -260,10 +299,19 @@ pub fn run(args: BenchPlannerArgs) -> anyhow::Result<ExitCode> {
             subset.len()
         );
         println!("  largest relative difference        {max_rel_diff:.2e}");
-        for (k, v) in &by_kf {
+        println!(
+            "  flatness sweep (same planning point and recent history; bigger maps add earlier laps):"
+        );
+        println!(
+            "    keyframes   total ms   in reach   re-identified   new-instance obs   involved   factorisation ms (not timed)"
+        );
+        for (kf, ms, fact, w) in &sweep_rows {
             println!(
-                "  total at {k:>6} keyframes          {v:.2} ms (smoother's factorisation, not timed above: {:.0} ms)",
-                fact_by_kf[k]
+                "    {kf:>9}   {ms:>8.2}   {:>8.1}   {:>13.1}   {:>16.1}   {:>8}   {fact:>8.0}",
+                w.landmarks_in_reach,
+                w.reidentifications,
+                w.new_instance_observations,
+                w.involved_landmarks
             );
         }
         println!("  flatness (slowest / fastest)       {flatness:.2}");

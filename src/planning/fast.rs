@@ -10,8 +10,20 @@
 //! observation `‖H_x δx_t + H_l δl + e‖²` of a known variable is a Kalman update; the first
 //! observation of a new instance (no prior) initialises it as `δl = −H_l⁻¹(H_x δx_t + e)`. For a
 //! linear-Gaussian model these give the same posterior as re-factorising the whole augmented
-//! information matrix, after every step, which the naive reference checks. The cost per
-//! observation is O(n²) in the small state's size n, independent of the SLAM graph.
+//! information matrix, after every step, which the naive reference checks.
+//!
+//! What keeps it small and fast, all exact:
+//! - A variable leaves the state after its last observation in the candidate: no later factor
+//!   touches it, so dropping its rows and columns is its marginalisation. An instance seen only
+//!   once never enters (its one factor carries no information about anything else).
+//! - A step's observations are one batched update of rank 3k (`P ← P − W S⁻¹ Wᵀ`, `W = P Hᵀ`,
+//!   `S = H P Hᵀ + I`; factors commute, so spawns go first). Only the lower triangle is updated
+//!   and then mirrored.
+//! - The loops are written over contiguous rows in fixed chunks of 8, and the whole pass is
+//!   compiled twice: with AVX2 and FMA (picked at run time where the CPU has them) and portable.
+//!
+//! The cost per step is O(n²·k) in the live state's size n and the step's observations k,
+//! independent of the SLAM graph.
 
 // Index loops mirror the block formulas and keep the inner loops vectorisable.
 #![allow(clippy::needless_range_loop)]
@@ -21,131 +33,475 @@ use nalgebra::{DMatrix, Matrix3, Matrix4};
 use super::predict::{Prediction, Target};
 
 /// Per step: predicted position covariance of that step's pose, given all factors up to it.
+/// `Err(step)` (1-based) where the predicted problem is not positive definite.
 pub(crate) fn forward_pass(
+    pred: &Prediction,
+    prior: &DMatrix<f64>,
+) -> Result<Vec<Matrix3<f64>>, usize> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { forward_pass_avx2_fma(pred, prior) };
+        }
+    }
+    forward_pass_with::<false>(pred, prior)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn forward_pass_avx2_fma(
+    pred: &Prediction,
+    prior: &DMatrix<f64>,
+) -> Result<Vec<Matrix3<f64>>, usize> {
+    forward_pass_with::<true>(pred, prior)
+}
+
+/// `a·b + c`, fused where the pass is compiled with FMA.
+#[inline(always)]
+fn fmadd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// Width of the fixed chunks the inner loops run over (one AVX-512 register, two AVX2 ones).
+const LANES: usize = 8;
+
+/// A variable of the small state other than the pose.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Var {
+    Old(usize),
+    Instance(usize),
+}
+
+/// The dense covariance of the live state, row-major with a fixed stride (a multiple of
+/// [`LANES`], so chunked loops may run past the live size into padding that is never read).
+struct State {
+    p: Vec<f64>,
+    stride: usize,
+    /// Live size: 4 (pose) + 3 per live variable.
+    n: usize,
+    /// Live variables in state order; variable `i` sits at `4 + 3·i`.
+    vars: Vec<Var>,
+}
+
+impl State {
+    fn offset(&self, v: Var) -> Option<usize> {
+        self.vars.iter().position(|&w| w == v).map(|i| 4 + 3 * i)
+    }
+
+    /// Copies the lower triangle onto the upper one.
+    #[inline(always)]
+    fn mirror_lower(&mut self) {
+        let s = self.stride;
+        for i in 0..self.n {
+            for j in i + 1..self.n {
+                self.p[i * s + j] = self.p[j * s + i];
+            }
+        }
+    }
+
+    /// Removes the variables `gone` (rows and columns): their marginalisation.
+    fn drop_vars(&mut self, gone: impl Fn(Var) -> bool) {
+        let keep: Vec<usize> = (0..4)
+            .chain(
+                self.vars
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, v)| !gone(**v))
+                    .flat_map(|(i, _)| 4 + 3 * i..7 + 3 * i),
+            )
+            .collect();
+        if keep.len() == self.n {
+            return;
+        }
+        let s = self.stride;
+        // Destinations never pass their sources, so compacting in place in order is safe.
+        for (a, &ka) in keep.iter().enumerate() {
+            for (b, &kb) in keep.iter().enumerate() {
+                self.p[a * s + b] = self.p[ka * s + kb];
+            }
+        }
+        self.vars.retain(|v| !gone(*v));
+        self.n = keep.len();
+    }
+}
+
+#[inline(always)]
+fn forward_pass_with<const FMA: bool>(
     pred: &Prediction,
     prior: &DMatrix<f64>,
 ) -> Result<Vec<Matrix3<f64>>, usize> {
     let m = pred.old.len();
     let n0 = 4 + 3 * m;
     debug_assert_eq!(prior.nrows(), n0);
-    let s = n0 + 3 * pred.n_instances;
-    let mut p = vec![0.0; s * s];
-    for i in 0..n0 {
-        for j in 0..n0 {
-            p[i * s + j] = prior[(i, j)];
+    // Last step observing each variable; instances also their spawn step.
+    let mut last_old = vec![0usize; m];
+    let mut spawn_at = vec![usize::MAX; pred.n_instances];
+    let mut last_inst = vec![0usize; pred.n_instances];
+    for (t, step) in pred.steps.iter().enumerate() {
+        for o in &step.observations {
+            match o.target {
+                Target::Old(k) => last_old[k] = t,
+                Target::Instance(k) => {
+                    if o.spawn {
+                        spawn_at[k] = t;
+                    }
+                    last_inst[k] = t;
+                }
+            }
         }
     }
-    let mut n = n0;
-    let mut next_instance = n0;
-    let mut inst_offset = vec![usize::MAX; pred.n_instances];
-    let mut w = [vec![0.0; s], vec![0.0; s], vec![0.0; s]];
+    let tracked = |k: usize| spawn_at[k] != usize::MAX && last_inst[k] > spawn_at[k];
+    let most = n0 + 3 * (0..pred.n_instances).filter(|&k| tracked(k)).count();
+    let stride = most.div_ceil(LANES) * LANES;
+    let mut st = State {
+        p: vec![0.0; stride * stride],
+        stride,
+        n: n0,
+        vars: (0..m).map(Var::Old).collect(),
+    };
+    for i in 0..n0 {
+        for j in 0..n0 {
+            st.p[i * stride + j] = prior[(i, j)];
+        }
+    }
+    // Scratch: up to `rows` rows of length `stride` for W = P Hᵀ (then Y = L⁻¹ W), row-major.
+    let max_obs = pred
+        .steps
+        .iter()
+        .map(|s| s.observations.len())
+        .max()
+        .unwrap_or(0);
+    let mut w = vec![0.0; 3 * max_obs.max(2) * stride];
     let mut out = Vec::with_capacity(pred.steps.len());
-    let mut row = [[0.0; 4]; 4];
+    // (offset, observation) of the step's updates.
+    let mut batch: Vec<(usize, usize)> = Vec::with_capacity(max_obs);
+    let mut sm = Vec::with_capacity(9 * max_obs * max_obs);
     for (t, step) in pred.steps.iter().enumerate() {
         // Odometry: x_t = G x_{t-1} + noise, in the pose slot.
         let b_inv = step.odo_next.try_inverse().ok_or(t + 1)?;
         let g: Matrix4<f64> = -b_inv * step.odo_prev;
         let q = b_inv * b_inv.transpose();
-        for j in 4..n {
-            for (i, r) in row.iter_mut().enumerate() {
-                r[0] = (0..4).map(|k| g[(i, k)] * p[k * s + j]).sum();
-            }
-            for (i, r) in row.iter().enumerate() {
-                p[i * s + j] = r[0];
-                p[j * s + i] = r[0];
-            }
-        }
-        let ppp = Matrix4::from_fn(|i, j| p[i * s + j]);
-        let new_pp = g * ppp * g.transpose() + q;
-        for i in 0..4 {
-            for j in 0..4 {
-                p[i * s + j] = new_pp[(i, j)];
-            }
-        }
+        propagate::<FMA>(&mut st, &g, &q, &mut w);
+
+        // Spawns first (factors commute): a tracked instance enters as l = G_v x + noise.
         for o in &step.observations {
-            let v = match o.target {
-                Target::Old(k) => 4 + 3 * k,
-                Target::Instance(k) => {
-                    if o.spawn {
-                        inst_offset[k] = next_instance;
-                        next_instance += 3;
-                    }
-                    inst_offset[k]
+            if let (Target::Instance(k), true) = (o.target, o.spawn) {
+                if !tracked(k) {
+                    continue;
                 }
-            };
-            if o.spawn {
-                // Initialise the instance from this observation: l = G_v x + noise.
                 let hl_inv = o.h_l.try_inverse().ok_or(t + 1)?;
                 let gv = -hl_inv * o.h_pose;
                 let rv = hl_inv * hl_inv.transpose();
-                for j in 0..n {
-                    for c in 0..3 {
-                        let val: f64 = (0..4).map(|k| gv[(c, k)] * p[k * s + j]).sum();
-                        p[(v + c) * s + j] = val;
-                        p[j * s + v + c] = val;
-                    }
-                }
-                let ppp = Matrix4::from_fn(|i, j| p[i * s + j]);
-                let pvv = gv * ppp * gv.transpose() + rv;
-                for a in 0..3 {
-                    for b in 0..3 {
-                        p[(v + a) * s + v + b] = pvv[(a, b)];
-                    }
-                }
-                n += 3;
-                continue;
-            }
-            // Kalman update with the whitened (unit-noise) factor H = [H_x | H_l].
-            for i in 0..n {
-                let r = &p[i * s..i * s + n];
-                for c in 0..3 {
-                    let mut acc = 0.0;
-                    for k in 0..4 {
-                        acc += r[k] * o.h_pose[(c, k)];
-                    }
-                    for k in 0..3 {
-                        acc += r[v + k] * o.h_l[(c, k)];
-                    }
-                    w[c][i] = acc;
-                }
-            }
-            let mut sm = Matrix3::<f64>::identity();
-            for a in 0..3 {
-                for b in 0..3 {
-                    let mut acc = 0.0;
-                    for k in 0..4 {
-                        acc += o.h_pose[(a, k)] * w[b][k];
-                    }
-                    for k in 0..3 {
-                        acc += o.h_l[(a, k)] * w[b][v + k];
-                    }
-                    sm[(a, b)] += acc;
-                }
-            }
-            let c = sm.cholesky().ok_or(t + 1)?.l();
-            // W ← PHᵀ C⁻ᵀ, row by row (forward substitution with C).
-            for i in 0..n {
-                let y0 = w[0][i] / c[(0, 0)];
-                let y1 = (w[1][i] - c[(1, 0)] * y0) / c[(1, 1)];
-                let y2 = (w[2][i] - c[(2, 0)] * y0 - c[(2, 1)] * y1) / c[(2, 2)];
-                w[0][i] = y0;
-                w[1][i] = y1;
-                w[2][i] = y2;
-            }
-            let (w0, w1, w2) = (&w[0][..n], &w[1][..n], &w[2][..n]);
-            for i in 0..n {
-                let (a0, a1, a2) = (w0[i], w1[i], w2[i]);
-                let r = &mut p[i * s..i * s + n];
-                for j in 0..n {
-                    r[j] -= a0 * w0[j] + a1 * w1[j] + a2 * w2[j];
-                }
+                spawn::<FMA>(&mut st, &gv, &rv);
+                st.vars.push(Var::Instance(k));
             }
         }
-        let cov = Matrix3::from_fn(|i, j| p[i * s + j]);
+
+        batch.clear();
+        for (i, o) in step.observations.iter().enumerate() {
+            let v = match o.target {
+                Target::Old(k) => Var::Old(k),
+                Target::Instance(k) if !o.spawn => Var::Instance(k),
+                Target::Instance(_) => continue,
+            };
+            // Every variable observed now is live: it leaves only after its last observation.
+            let off = st.offset(v).ok_or(t + 1)?;
+            batch.push((off, i));
+        }
+        if !batch.is_empty() {
+            update::<FMA>(&mut st, step, &batch, &mut w, &mut sm).ok_or(t + 1)?;
+        }
+
+        let s = st.stride;
+        let cov = Matrix3::from_fn(|i, j| st.p[i * s + j]);
         if !(cov.trace() > 0.0 && cov.iter().all(|x| x.is_finite())) {
             return Err(t + 1);
         }
         out.push(cov);
+        st.drop_vars(|v| match v {
+            Var::Old(k) => last_old[k] <= t,
+            Var::Instance(k) => last_inst[k] <= t,
+        });
     }
     Ok(out)
+}
+
+/// The pose slot through the odometry: `P_xj ← G P_xj`, `P_xx ← G P_xx Gᵀ + Q`.
+#[inline(always)]
+fn propagate<const FMA: bool>(st: &mut State, g: &Matrix4<f64>, q: &Matrix4<f64>, w: &mut [f64]) {
+    let (s, n) = (st.stride, st.n);
+    let chunks = n.div_ceil(LANES);
+    for i in 0..4 {
+        let gi = [g[(i, 0)], g[(i, 1)], g[(i, 2)], g[(i, 3)]];
+        for c in 0..chunks {
+            let j0 = c * LANES;
+            let mut acc = [0.0; LANES];
+            for k in 0..4 {
+                let r: &[f64; LANES] = st.p[k * s + j0..k * s + j0 + LANES].try_into().unwrap();
+                for l in 0..LANES {
+                    acc[l] = fmadd::<FMA>(gi[k], r[l], acc[l]);
+                }
+            }
+            w[i * s + j0..i * s + j0 + LANES].copy_from_slice(&acc);
+        }
+    }
+    for i in 0..4 {
+        for j in 4..n {
+            let v = w[i * s + j];
+            st.p[i * s + j] = v;
+            st.p[j * s + i] = v;
+        }
+    }
+    // The pose block from the old one (rows 0..4 of w hold G·P_x·).
+    let gp = Matrix4::from_fn(|i, j| w[i * s + j]);
+    let pxx = gp * g.transpose() + q;
+    for i in 0..4 {
+        for j in 0..4 {
+            st.p[i * s + j] = 0.5 * (pxx[(i, j)] + pxx[(j, i)]);
+        }
+    }
+}
+
+/// Appends a new instance `l = G_v x + noise` (noise covariance `R_v`) after the live state.
+#[inline(always)]
+fn spawn<const FMA: bool>(st: &mut State, gv: &nalgebra::Matrix3x4<f64>, rv: &Matrix3<f64>) {
+    let (s, n) = (st.stride, st.n);
+    for c in 0..3 {
+        for j in 0..n {
+            let mut acc = 0.0;
+            for k in 0..4 {
+                acc = fmadd::<FMA>(gv[(c, k)], st.p[k * s + j], acc);
+            }
+            st.p[(n + c) * s + j] = acc;
+            st.p[j * s + n + c] = acc;
+        }
+    }
+    let pxx = Matrix4::from_fn(|i, j| st.p[i * s + j]);
+    let pvv = gv * pxx * gv.transpose() + rv;
+    for a in 0..3 {
+        for b in 0..3 {
+            st.p[(n + a) * s + n + b] = 0.5 * (pvv[(a, b)] + pvv[(b, a)]);
+        }
+    }
+    st.n = n + 3;
+}
+
+/// One Kalman update with every observation of the step (`batch`: target offset, index into
+/// `step.observations`), whitened so the noise is the identity. `None` if `S` is not positive
+/// definite.
+#[inline(always)]
+fn update<const FMA: bool>(
+    st: &mut State,
+    step: &super::predict::PredictedStep,
+    batch: &[(usize, usize)],
+    w: &mut [f64],
+    sm: &mut Vec<f64>,
+) -> Option<()> {
+    let (s, n) = (st.stride, st.n);
+    let chunks = n.div_ceil(LANES);
+    let rows = 3 * batch.len();
+    // W = H P: row 3c+a = Σ_k H_x[a,k] P_k + Σ_k H_l[a,k] P_{v+k}, the three rows of an
+    // observation from one pass over its seven rows of P.
+    for (c, &(v, oi)) in batch.iter().enumerate() {
+        let o = &step.observations[oi];
+        let h: [[f64; 7]; 3] = std::array::from_fn(|a| {
+            [
+                o.h_pose[(a, 0)],
+                o.h_pose[(a, 1)],
+                o.h_pose[(a, 2)],
+                o.h_pose[(a, 3)],
+                o.h_l[(a, 0)],
+                o.h_l[(a, 1)],
+                o.h_l[(a, 2)],
+            ]
+        });
+        let src = [0, 1, 2, 3, v, v + 1, v + 2];
+        for ch in 0..chunks {
+            let j0 = ch * LANES;
+            let mut acc = [[0.0; LANES]; 3];
+            for k in 0..7 {
+                let pr: &[f64; LANES] = st.p[src[k] * s + j0..src[k] * s + j0 + LANES]
+                    .try_into()
+                    .unwrap();
+                for a in 0..3 {
+                    for l in 0..LANES {
+                        acc[a][l] = fmadd::<FMA>(h[a][k], pr[l], acc[a][l]);
+                    }
+                }
+            }
+            for a in 0..3 {
+                let r = 3 * c + a;
+                w[r * s + j0..r * s + j0 + LANES].copy_from_slice(&acc[a]);
+            }
+        }
+    }
+    // S = H P Hᵀ + I, lower triangle, then its Cholesky factor in place.
+    sm.clear();
+    sm.resize(rows * rows, 0.0);
+    for (c, &(v, oi)) in batch.iter().enumerate() {
+        let o = &step.observations[oi];
+        for a in 0..3 {
+            let r1 = 3 * c + a;
+            for r2 in 0..=r1 {
+                let wr = &w[r2 * s..r2 * s + n];
+                let mut acc = if r1 == r2 { 1.0 } else { 0.0 };
+                for k in 0..4 {
+                    acc = fmadd::<FMA>(o.h_pose[(a, k)], wr[k], acc);
+                }
+                for k in 0..3 {
+                    acc = fmadd::<FMA>(o.h_l[(a, k)], wr[v + k], acc);
+                }
+                sm[r1 * rows + r2] = acc;
+            }
+        }
+    }
+    for j in 0..rows {
+        let mut d = sm[j * rows + j];
+        for k in 0..j {
+            d -= sm[j * rows + k] * sm[j * rows + k];
+        }
+        if d.is_nan() || d <= 0.0 {
+            return None;
+        }
+        let d = d.sqrt();
+        sm[j * rows + j] = d;
+        for i in j + 1..rows {
+            let mut v = sm[i * rows + j];
+            for k in 0..j {
+                v -= sm[i * rows + k] * sm[j * rows + k];
+            }
+            sm[i * rows + j] = v / d;
+        }
+    }
+    // Y = L⁻¹ W, row by row (forward substitution over the rows of W), chunk by chunk.
+    for ch in 0..chunks {
+        let j0 = ch * LANES;
+        for b in 0..rows {
+            let mut acc: [f64; LANES] = w[b * s + j0..b * s + j0 + LANES].try_into().unwrap();
+            for c in 0..b {
+                let lbc = -sm[b * rows + c];
+                let yc: &[f64; LANES] = w[c * s + j0..c * s + j0 + LANES].try_into().unwrap();
+                for l in 0..LANES {
+                    acc[l] = fmadd::<FMA>(lbc, yc[l], acc[l]);
+                }
+            }
+            let inv = 1.0 / sm[b * rows + b];
+            for l in 0..LANES {
+                acc[l] *= inv;
+            }
+            w[b * s + j0..b * s + j0 + LANES].copy_from_slice(&acc);
+        }
+    }
+    // P ← P − Yᵀ Y on the lower triangle, four rows at a time so each chunk of Y loaded serves
+    // four rows (chunks may run into the upper triangle or past the live size; the mirror below
+    // overwrites the one, the other is never read).
+    // Always four whole rows: rows past the live size are padding (the stride is a multiple of
+    // 8, so they exist), and fixed-size blocks keep the accumulators in registers.
+    let mut i0 = 0;
+    while i0 < n {
+        let row_chunks = (i0 + 4).min(n).div_ceil(LANES);
+        for ch in 0..row_chunks {
+            let j0 = ch * LANES;
+            let mut acc: [[f64; LANES]; 4] = std::array::from_fn(|r| {
+                st.p[(i0 + r) * s + j0..(i0 + r) * s + j0 + LANES]
+                    .try_into()
+                    .unwrap()
+            });
+            for b in 0..rows {
+                let yb = &w[b * s..b * s + s];
+                let y: &[f64; LANES] = yb[j0..j0 + LANES].try_into().unwrap();
+                let a = [-yb[i0], -yb[i0 + 1], -yb[i0 + 2], -yb[i0 + 3]];
+                for r in 0..4 {
+                    for l in 0..LANES {
+                        acc[r][l] = fmadd::<FMA>(a[r], y[l], acc[r][l]);
+                    }
+                }
+            }
+            for r in 0..4 {
+                st.p[(i0 + r) * s + j0..(i0 + r) * s + j0 + LANES].copy_from_slice(&acc[r]);
+            }
+        }
+        i0 += 4;
+    }
+    st.mirror_lower();
+    Some(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimation::{Key, Point3, UavPose};
+    use crate::planning::PlannerParams;
+    use crate::planning::marginal::MarginalSource;
+    use crate::planning::naive::naive_pass;
+    use crate::planning::predict::{MapLandmark, MostLikely, in_reach, predict};
+    use crate::planning::synthetic::{MapSpec, generate_map, random_candidates};
+
+    /// Batched updates, drops, tracked instances and both compiled variants against the naive
+    /// re-factorisation, on candidates long and busy enough to exercise each of them.
+    #[test]
+    fn batched_pass_with_drops_equals_naive_in_both_variants() {
+        let params = PlannerParams::default();
+        let spec = MapSpec {
+            keyframes: 400,
+            landmarks: 60,
+            area_m: 160.0,
+            ..MapSpec::default()
+        };
+        let map = generate_map(&spec, &params, 5).unwrap();
+        let est = &map.estimate;
+        let landmarks: Vec<MapLandmark> = (0..spec.landmarks as u64)
+            .map(|j| {
+                let key = Key::landmark(j);
+                MapLandmark {
+                    key,
+                    p_world: est.get::<Point3>(key).unwrap().0,
+                    preserved: Vec::new(),
+                    directions: map.preserved.preserved_directions(key, est).unwrap(),
+                }
+            })
+            .collect();
+        let start = *est.get::<UavPose>(map.current_pose).unwrap();
+        let (mut big_batch, mut tracked, mut dropped_early) = (0, 0, 0);
+        for c in random_candidates(&start, 6, 30, params.step_length_m, 9) {
+            let poses = c.expand(&start, params.step_length_m).unwrap();
+            let reach = in_reach(&landmarks, &poses, params.camera.max_range_m);
+            let pred = predict(&start, &poses, &landmarks, &reach, &params, &mut MostLikely);
+            let mut keys = vec![map.current_pose];
+            keys.extend_from_slice(&pred.old);
+            let prior = map.information.joint_covariance(&keys).unwrap();
+            let naive = naive_pass(&map.information, map.current_pose, &pred).unwrap();
+            let portable = forward_pass_with::<false>(&pred, &prior).unwrap();
+            let fused = forward_pass(&pred, &prior).unwrap();
+            for (t, ((a, b), r)) in portable.iter().zip(&fused).zip(&naive).enumerate() {
+                for x in [a, b] {
+                    let rel = (x.trace().sqrt() - r.trace().sqrt()).abs() / r.trace().sqrt();
+                    assert!(rel <= 1e-9, "{} step {t}: {rel:e}", c.name);
+                }
+            }
+            big_batch += pred
+                .steps
+                .iter()
+                .filter(|s| s.observations.len() >= 3)
+                .count();
+            let mut last = vec![0; pred.old.len()];
+            let mut seen = vec![0; pred.n_instances];
+            for (t, s) in pred.steps.iter().enumerate() {
+                for o in &s.observations {
+                    match o.target {
+                        Target::Old(k) => last[k] = t,
+                        Target::Instance(k) => seen[k] += 1,
+                    }
+                }
+            }
+            tracked += seen.iter().filter(|&&n| n > 1).count();
+            dropped_early += last.iter().filter(|&&t| t + 5 < pred.steps.len()).count();
+        }
+        assert!(
+            big_batch > 20 && tracked > 0 && dropped_early > 3,
+            "batches {big_batch}, tracked instances {tracked}, early drops {dropped_early}"
+        );
+    }
 }

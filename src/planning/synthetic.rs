@@ -1,6 +1,10 @@
 //! Seeded synthetic maps and candidate sets for tests and `sightline bench planner`: a
 //! linear-Gaussian SLAM graph (information from the factors linearised at ground truth) of a
-//! lawnmower survey over landmarks on the ground, with the preserved LOS of every observation.
+//! survey over landmarks on the ground, with the preserved LOS of every observation.
+//!
+//! Two survey layouts ([`Survey`]): a lawnmower cut wherever the keyframes run out, and
+//! identical laps that always end at the same planning point, so that maps of different sizes
+//! differ only in how many earlier laps they hold (the benchmark's flatness sweep).
 
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -29,6 +33,27 @@ pub struct MapSpec {
     pub row_spacing_m: f64,
     /// Distance between keyframes, metres.
     pub keyframe_spacing_m: f64,
+    /// Layout of the survey.
+    pub survey: Survey,
+}
+
+/// How the survey flies over the area.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Survey {
+    /// East-west rows then north-south columns from the south-west corner, repeated and cut
+    /// after `keyframes`: the current pose is wherever the survey stopped.
+    Lawnmower,
+    /// Identical laps over the central square of side `side_m` (east-west rows then north-south
+    /// columns, `row_spacing_m` apart, then back to the first row), and a last partial lap that
+    /// stops in the middle of the middle row. The keyframes are the last `keyframes` of that
+    /// flight, so every map ends at the same pose with the same recent history, and once a map
+    /// holds one whole lap it has seen every landmark from every direction it will ever see it
+    /// from: a bigger map only adds earlier, identical laps (more keyframes, more observations,
+    /// more preserved LOS of the same directions).
+    Laps {
+        /// Side of the surveyed square, metres (centred on the origin).
+        side_m: f64,
+    },
 }
 
 impl Default for MapSpec {
@@ -42,6 +67,23 @@ impl Default for MapSpec {
             altitude_m: 10.0,
             row_spacing_m: 40.0,
             keyframe_spacing_m: 2.0,
+            survey: Survey::Lawnmower,
+        }
+    }
+}
+
+impl MapSpec {
+    /// The benchmark's map: landmarks over a 420 m square, [`Survey::Laps`] of five rows and five
+    /// columns 40 m apart over the central 160 m (1,920 m, 960 keyframes a lap), ending at the
+    /// centre heading east; a 60 m candidate from there has about 20 landmarks in reach.
+    pub fn bench(keyframes: usize, landmarks: usize) -> Self {
+        MapSpec {
+            keyframes,
+            landmarks,
+            area_m: 420.0,
+            row_spacing_m: 40.0,
+            survey: Survey::Laps { side_m: 160.0 },
+            ..MapSpec::default()
         }
     }
 }
@@ -85,43 +127,11 @@ pub fn generate_map(
             )
         })
         .collect();
-    // Lawnmower: east-west rows, then north-south columns, repeated until long enough.
     let z = spec.altitude_m;
-    let rows = ((spec.area_m / spec.row_spacing_m).floor() as usize).max(1);
-    let mut wps: Vec<[f64; 3]> = Vec::new();
-    let per_cycle = 2.0 * (rows as f64 + 1.0) * (spec.area_m + spec.row_spacing_m);
-    let cycles =
-        ((spec.keyframes as f64 * spec.keyframe_spacing_m) / per_cycle).ceil() as usize + 1;
-    for _ in 0..cycles {
-        for r in 0..=rows {
-            let y = -half + r as f64 * spec.row_spacing_m;
-            let (a, b) = if r % 2 == 0 {
-                (-half, half)
-            } else {
-                (half, -half)
-            };
-            wps.push([a, y, z]);
-            wps.push([b, y, z]);
-        }
-        for c in 0..=rows {
-            let x = half - c as f64 * spec.row_spacing_m;
-            let (a, b) = if c % 2 == 0 {
-                (half, -half)
-            } else {
-                (-half, half)
-            };
-            wps.push([x, a, z]);
-            wps.push([x, b, z]);
-        }
-    }
-    let start = UavPose::new(
-        Vector3::new(-half, -half - spec.row_spacing_m, z),
-        std::f64::consts::FRAC_PI_2,
-    );
-    let mut poses = vec![start];
-    poses.extend(Candidate::from_waypoints("survey", wps).expand(&start, spec.keyframe_spacing_m)?);
-    poses.truncate(spec.keyframes);
-
+    let poses = match spec.survey {
+        Survey::Lawnmower => lawnmower(spec, half, z)?,
+        Survey::Laps { side_m } => laps(spec, 0.5 * side_m, z)?,
+    };
     let mut estimate = Values::new();
     let mut dims = Vec::new();
     for (i, x) in poses.iter().enumerate() {
@@ -202,6 +212,110 @@ pub fn generate_map(
         current_pose: Key::pose(poses.len() as u64 - 1),
         observations,
     })
+}
+
+fn lawnmower(spec: &MapSpec, half: f64, z: f64) -> Result<Vec<UavPose>, PlanError> {
+    // East-west rows, then north-south columns, repeated until long enough.
+    let rows = ((spec.area_m / spec.row_spacing_m).floor() as usize).max(1);
+    let mut wps: Vec<[f64; 3]> = Vec::new();
+    let per_cycle = 2.0 * (rows as f64 + 1.0) * (spec.area_m + spec.row_spacing_m);
+    let cycles =
+        ((spec.keyframes as f64 * spec.keyframe_spacing_m) / per_cycle).ceil() as usize + 1;
+    for _ in 0..cycles {
+        for r in 0..=rows {
+            let y = -half + r as f64 * spec.row_spacing_m;
+            let (a, b) = if r.is_multiple_of(2) {
+                (-half, half)
+            } else {
+                (half, -half)
+            };
+            wps.push([a, y, z]);
+            wps.push([b, y, z]);
+        }
+        for c in 0..=rows {
+            let x = half - c as f64 * spec.row_spacing_m;
+            let (a, b) = if c.is_multiple_of(2) {
+                (half, -half)
+            } else {
+                (-half, half)
+            };
+            wps.push([x, a, z]);
+            wps.push([x, b, z]);
+        }
+    }
+    let start = UavPose::new(
+        Vector3::new(-half, -half - spec.row_spacing_m, z),
+        std::f64::consts::FRAC_PI_2,
+    );
+    let mut poses = vec![start];
+    poses.extend(Candidate::from_waypoints("survey", wps).expand(&start, spec.keyframe_spacing_m)?);
+    poses.truncate(spec.keyframes);
+    Ok(poses)
+}
+
+fn laps(spec: &MapSpec, half: f64, z: f64) -> Result<Vec<UavPose>, PlanError> {
+    if !(half > 0.0 && half.is_finite()) {
+        return Err(PlanError::InvalidParam {
+            field: "survey.side_m",
+            value: (2.0 * half).to_string(),
+            why: "must be finite and > 0",
+        });
+    }
+    let lines = ((2.0 * half / spec.row_spacing_m).floor() as usize).max(1);
+    // Row r (east-west) and column c (north-south) as (from, to), alternating direction.
+    let row = |r: usize| {
+        let y = -half + r as f64 * spec.row_spacing_m;
+        let (a, b) = if r.is_multiple_of(2) {
+            (-half, half)
+        } else {
+            (half, -half)
+        };
+        ([a, y, z], [b, y, z])
+    };
+    let column = |c: usize| {
+        let x = half - c as f64 * spec.row_spacing_m;
+        let (a, b) = if c.is_multiple_of(2) {
+            (half, -half)
+        } else {
+            (-half, half)
+        };
+        ([x, a, z], [x, b, z])
+    };
+    let lap_start = UavPose::new(Vector3::new(-half, -half, z), 0.0);
+    // One lap from the start of the first row, back to where it began.
+    let mut lap = vec![row(0).1];
+    for r in 1..=lines {
+        lap.extend([row(r).0, row(r).1]);
+    }
+    for c in 0..=lines {
+        lap.extend([column(c).0, column(c).1]);
+    }
+    lap.push([-half, -half, z]);
+    // The partial lap: up to the middle of the middle row.
+    let middle = lines.div_ceil(2);
+    let mut tail = vec![row(0).1];
+    for r in 1..middle {
+        tail.extend([row(r).0, row(r).1]);
+    }
+    let (a, b) = row(middle);
+    tail.extend([a, [0.5 * (a[0] + b[0]), a[1], z]]);
+    // Expanded once and repeated, so every lap's keyframes are the same numbers.
+    let lap = Candidate::from_waypoints("lap", lap).expand(&lap_start, spec.keyframe_spacing_m)?;
+    let tail =
+        Candidate::from_waypoints("tail", tail).expand(&lap_start, spec.keyframe_spacing_m)?;
+    let laps = spec
+        .keyframes
+        .saturating_sub(tail.len())
+        .div_ceil(lap.len());
+    let mut poses = Vec::with_capacity(laps * lap.len() + tail.len() + 1);
+    poses.push(lap_start);
+    for _ in 0..laps {
+        poses.extend_from_slice(&lap);
+    }
+    poses.extend_from_slice(&tail);
+    let cut = poses.len().saturating_sub(spec.keyframes);
+    poses.drain(..cut);
+    Ok(poses)
 }
 
 /// `n` seeded two-leg waypoint candidates of `steps` look-ahead steps from `start`: a first leg in
