@@ -86,11 +86,10 @@ pub struct SolveArgs {
     /// Engine of the incremental smoother (with --incremental).
     #[arg(long, value_enum, default_value = "local")]
     pub engine: EngineArg,
-    /// Local engine: a boundary variable joins the region when moving it would lower chi2 by
-    /// more than this. The smoother's own default (1e-6) ends 2.4e-5 relative above the batch
-    /// optimum on w100.graph; 1e-9 reaches it.
-    #[arg(long, value_name = "G", default_value_t = 1e-9)]
-    pub gradient_tolerance: f64,
+    /// Local engine: the solved region grows until the chi2 decrease still available outside
+    /// it is at most this fraction of chi2 (the smoother's default).
+    #[arg(long, value_name = "F", default_value_t = 1e-9)]
+    pub decrease_tolerance: f64,
     /// Gauge prior on the first pose at its initial value, this sigma on every tangent component.
     #[arg(long, value_name = "S")]
     pub prior_sigma: Option<f64>,
@@ -196,7 +195,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
                 EngineArg::Local => Engine::Local,
                 EngineArg::Refactor => Engine::Refactor,
             },
-            gradient_tolerance: args.gradient_tolerance,
+            decrease_tolerance: args.decrease_tolerance,
             ..SmootherParams::default()
         },
     };

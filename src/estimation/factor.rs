@@ -31,6 +31,11 @@ pub trait Factor: Send + Sync + fmt::Debug {
     /// This factor's chi2 contribution at `values`: `‖r‖²_Σ`, or `2ρ(‖r‖_Σ)` under a robust
     /// kernel (twice GTSAM's `error()`).
     fn chi2(&self, values: &Values) -> Result<f64, EstimationError>;
+    /// [`Self::linearize`] and [`Self::chi2`] together; implementations evaluate the residual
+    /// once (the online smoother needs both at every iterate).
+    fn linearize_with_chi2(&self, values: &Values) -> Result<(LinearFactor, f64), EstimationError> {
+        Ok((self.linearize(values)?, self.chi2(values)?))
+    }
 }
 
 /// A residual function with analytic Jacobians, before whitening.
@@ -216,14 +221,23 @@ impl<R: Residual> Factor for NoiseModelFactor<R> {
     }
 
     fn linearize(&self, values: &Values) -> Result<LinearFactor, EstimationError> {
+        Ok(self.linearize_with_chi2(values)?.0)
+    }
+
+    fn linearize_with_chi2(&self, values: &Values) -> Result<(LinearFactor, f64), EstimationError> {
         let mut jac = Vec::with_capacity(self.residual.keys().len());
         let r = self.residual.evaluate(values, Some(&mut jac))?;
         let mut b = self.noise.whiten(&r);
+        let e = b.norm();
+        let chi2 = match self.robust {
+            Some(kernel) => 2.0 * kernel.loss(e),
+            None => e * e,
+        };
         let mut jacobians: Vec<DMatrix<f64>> =
             jac.iter().map(|h| self.noise.whiten_matrix(h)).collect();
         if let Some(kernel) = self.robust {
             // GTSAM's Robust::WhitenSystem: scale the whitened system by sqrt(w(‖b‖)).
-            let s = kernel.weight(b.norm()).sqrt();
+            let s = kernel.weight(e).sqrt();
             b *= s;
             for j in &mut jacobians {
                 *j *= s;
@@ -238,11 +252,20 @@ impl<R: Residual> Factor for NoiseModelFactor<R> {
                 near: self.near(),
             });
         }
-        Ok(LinearFactor {
-            keys: self.residual.keys().to_vec(),
-            b,
-            jacobians,
-        })
+        if !chi2.is_finite() {
+            return Err(EstimationError::NonFinite {
+                what: "factor error",
+                near: self.near(),
+            });
+        }
+        Ok((
+            LinearFactor {
+                keys: self.residual.keys().to_vec(),
+                b,
+                jacobians,
+            },
+            chi2,
+        ))
     }
 
     fn chi2(&self, values: &Values) -> Result<f64, EstimationError> {

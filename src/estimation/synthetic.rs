@@ -21,12 +21,12 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use super::error::EstimationError;
-use super::factor::{Factor, LinearFactor, NoiseModel, NoiseModelFactor};
-use super::geometry::{Point3, UavPose, wrap_angle};
+use super::factor::{Factor, LinearFactor, NoiseModel};
+use super::factors::{RangeAzEl, between_uav, prior, range_azimuth_elevation};
+pub use super::geometry::CameraExtrinsic;
+use super::geometry::{Point3, UavDelta, UavPose, wrap_angle};
 use super::key::Key;
 use super::values::Values;
-
-pub use provisional::{RangeAzimuthElevationResidual, UavBetweenResidual, UavPriorResidual};
 
 /// Parameters of a synthetic online sequence. Lengths in metres, angles in radians.
 #[derive(Clone, Debug, PartialEq)]
@@ -175,6 +175,9 @@ impl Factor for SharedFactor {
     fn chi2(&self, values: &Values) -> Result<f64, EstimationError> {
         self.0.chi2(values)
     }
+    fn linearize_with_chi2(&self, values: &Values) -> Result<(LinearFactor, f64), EstimationError> {
+        self.0.linearize_with_chi2(values)
+    }
 }
 
 impl OnlineStep {
@@ -210,45 +213,33 @@ impl OnlineStep {
         pose.pitch_rad = this.pitch_rad;
         out.insert(Key::pose(self.index as u64), pose);
         for (key, z) in &self.first_observations {
-            out.insert(*key, camera.landmark_from_observation(&pose, *z));
+            out.insert(*key, landmark_from_observation(camera, &pose, *z));
         }
         out
     }
 }
 
-/// The camera (and range sensor) mounting on the body: rotation body ← camera and the camera
-/// origin in the body frame (FLU).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CameraExtrinsic {
-    /// Rotation camera → body.
-    pub r_body_cam: Rotation3<f64>,
-    /// Camera origin in the body frame, metres.
-    pub t_body_cam: Vector3<f64>,
+/// The sequence's camera: forward, 10 cm ahead of and 5 cm below the body origin, pitched down.
+fn sequence_camera(pitch_down_rad: f64) -> CameraExtrinsic {
+    CameraExtrinsic::forward_pitched_down(Vector3::new(0.1, 0.0, -0.05), pitch_down_rad)
 }
 
-impl CameraExtrinsic {
-    /// A forward camera pitched down by `pitch_down_rad` (a positive rotation about body y, left).
-    pub fn forward_pitched_down(pitch_down_rad: f64) -> Self {
-        CameraExtrinsic {
-            r_body_cam: Rotation3::from_axis_angle(&Vector3::y_axis(), pitch_down_rad),
-            t_body_cam: Vector3::new(0.1, 0.0, -0.05),
-        }
-    }
+/// The landmark's position in the camera frame seen from `pose`.
+fn point_in_camera(
+    camera: &CameraExtrinsic,
+    pose: &UavPose,
+    p_world: &Vector3<f64>,
+) -> Vector3<f64> {
+    camera.to_camera(&pose.r_world_body(), &pose.p_world, p_world)
+}
 
-    /// The landmark's position in the camera frame seen from `pose`.
-    pub fn point_in_camera(&self, pose: &UavPose, p_world: &Vector3<f64>) -> Vector3<f64> {
-        let r_world_body = pose.r_world_body();
-        let p_body = r_world_body.inverse() * (p_world - pose.p_world);
-        self.r_body_cam.inverse() * (p_body - self.t_body_cam)
-    }
-
-    /// The world point at (range, azimuth, elevation) from `pose`.
-    pub fn landmark_from_observation(&self, pose: &UavPose, z: [f64; 3]) -> Point3 {
-        let [range_m, az, el] = z;
-        let p_cam = Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * range_m;
-        let p_body = self.r_body_cam * p_cam + self.t_body_cam;
-        Point3(pose.r_world_body() * p_body + pose.p_world)
-    }
+/// The world point at (range, azimuth, elevation) from `pose`: the inverse of the observation
+/// model the factors use.
+pub fn landmark_from_observation(camera: &CameraExtrinsic, pose: &UavPose, z: [f64; 3]) -> Point3 {
+    let [range_m, az, el] = z;
+    let p_cam = Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * range_m;
+    let p_body = camera.r_body_cam * p_cam + camera.t_body_cam;
+    Point3(pose.r_world_body() * p_body + pose.p_world)
 }
 
 /// A generated online sequence with its ground truth.
@@ -344,7 +335,7 @@ impl OnlineSequence {
         let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
         let lap_length_m = params.lap_keyframes as f64 * params.keyframe_spacing_m;
         let path = LoopPath::new(lap_length_m);
-        let camera = CameraExtrinsic::forward_pitched_down(params.camera_pitch_down_rad);
+        let camera = sequence_camera(params.camera_pitch_down_rad);
 
         // Landmarks: uniform in the corridor, binned by arc length for the visibility search.
         let n_landmarks =
@@ -430,23 +421,22 @@ impl OnlineSequence {
             let mut odometry = None;
             let estimate = match dead_reckoned {
                 None => {
-                    new_factors.push(Arc::new(NoiseModelFactor::new(
-                        UavPriorResidual::new(key, *true_pose),
-                        prior_noise.clone(),
-                    )?));
+                    new_factors.push(Arc::new(prior(key, *true_pose, prior_noise.clone())?));
                     *true_pose
                 }
                 Some(prev_est) => {
                     let prev_true = &true_poses[k - 1];
-                    let rel = UavBetweenResidual::relative(prev_true, true_pose);
-                    let noisy_dp = rel.0
+                    let rel = prev_true.between(true_pose);
+                    let noisy_dp = rel.dp_heading_m
                         + Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng))
                             * odo_sigma;
                     let noisy_dyaw =
-                        wrap_angle(rel.1 + gauss(&mut rng) * params.odometry_yaw_sigma_rad);
+                        wrap_angle(rel.dyaw_rad + gauss(&mut rng) * params.odometry_yaw_sigma_rad);
                     odometry = Some((noisy_dp, noisy_dyaw));
-                    new_factors.push(Arc::new(NoiseModelFactor::new(
-                        UavBetweenResidual::new(Key::pose(k as u64 - 1), key, noisy_dp, noisy_dyaw),
+                    new_factors.push(Arc::new(between_uav(
+                        Key::pose(k as u64 - 1),
+                        key,
+                        UavDelta::new(noisy_dp, noisy_dyaw),
                         odo_noise.clone(),
                     )?));
                     let mut est = prev_est;
@@ -468,7 +458,7 @@ impl OnlineSequence {
             let mut visible: Vec<(f64, usize)> = Vec::new();
             for db in [n_bins - 1, 0, 1, 2] {
                 for &j in &bins[(bin + db) % n_bins] {
-                    let p_cam = camera.point_in_camera(true_pose, &landmarks[j].p_world);
+                    let p_cam = point_in_camera(&camera, true_pose, &landmarks[j].p_world);
                     let [range_m, az, el] = rae(&p_cam);
                     if p_cam.x > 0.0
                         && range_m <= params.max_range_m
@@ -484,7 +474,7 @@ impl OnlineSequence {
             let mut first_observations = Vec::new();
             for &(_, j) in visible.iter().take(params.obs_per_keyframe) {
                 let lkey = Key::landmark(j as u64);
-                let [r, az, el] = rae(&camera.point_in_camera(true_pose, &landmarks[j].p_world));
+                let [r, az, el] = rae(&point_in_camera(&camera, true_pose, &landmarks[j].p_world));
                 let z = [
                     r + gauss(&mut rng) * params.range_sigma_m,
                     wrap_angle(az + gauss(&mut rng) * params.angle_sigma_rad),
@@ -493,11 +483,19 @@ impl OnlineSequence {
                 if !seen[j] {
                     seen[j] = true;
                     truth_landmarks.insert(lkey, Point3(landmarks[j].p_world));
-                    new_values.insert(lkey, camera.landmark_from_observation(&estimate, z));
+                    new_values.insert(lkey, landmark_from_observation(&camera, &estimate, z));
                     first_observations.push((lkey, z));
                 }
-                new_factors.push(Arc::new(NoiseModelFactor::new(
-                    RangeAzimuthElevationResidual::new(key, lkey, camera, z),
+                let measured = RangeAzEl {
+                    range_m: z[0],
+                    azimuth_rad: z[1],
+                    elevation_rad: z[2],
+                };
+                new_factors.push(Arc::new(range_azimuth_elevation(
+                    key,
+                    lkey,
+                    measured,
+                    camera,
                     obs_noise.clone(),
                 )?));
             }
@@ -519,222 +517,9 @@ impl OnlineSequence {
     }
 }
 
-/// Measurement models for the sequence. Provisional: they move to `estimation::factors` (the
-/// shared factor library) once it has the UAV odometry and range–azimuth–elevation factors.
-mod provisional {
-    use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, Vector3};
-
-    use super::super::error::EstimationError;
-    use super::super::factor::Residual;
-    use super::super::geometry::{Point3, UavPose, wrap_angle};
-    use super::super::key::Key;
-    use super::super::values::Values;
-    use super::{CameraExtrinsic, rae};
-
-    fn skew_z() -> Matrix3<f64> {
-        Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    }
-
-    /// Prior on a UAV pose: `[p − p₀, wrap(ψ − ψ₀)]`.
-    #[derive(Clone, Debug)]
-    pub struct UavPriorResidual {
-        keys: [Key; 1],
-        prior: UavPose,
-    }
-
-    impl UavPriorResidual {
-        /// A prior at `prior` on `key`.
-        pub fn new(key: Key, prior: UavPose) -> Self {
-            UavPriorResidual { keys: [key], prior }
-        }
-    }
-
-    impl Residual for UavPriorResidual {
-        fn keys(&self) -> &[Key] {
-            &self.keys
-        }
-        fn dim(&self) -> usize {
-            4
-        }
-        fn evaluate(
-            &self,
-            values: &Values,
-            jac: Option<&mut Vec<DMatrix<f64>>>,
-        ) -> Result<DVector<f64>, EstimationError> {
-            let x = values.get::<UavPose>(self.keys[0])?;
-            let d = x.p_world - self.prior.p_world;
-            if let Some(j) = jac {
-                j.clear();
-                j.push(DMatrix::identity(4, 4));
-            }
-            Ok(DVector::from_column_slice(&[
-                d.x,
-                d.y,
-                d.z,
-                wrap_angle(x.yaw_rad - self.prior.yaw_rad),
-            ]))
-        }
-    }
-
-    /// UAV odometry: the translation from pose i to pose j in pose i's heading frame, and the yaw
-    /// change: `[Rz(ψᵢ)ᵀ(pⱼ − pᵢ) − z_p, wrap(ψⱼ − ψᵢ − z_ψ)]`.
-    #[derive(Clone, Debug)]
-    pub struct UavBetweenResidual {
-        keys: [Key; 2],
-        dp: Vector3<f64>,
-        dyaw: f64,
-    }
-
-    impl UavBetweenResidual {
-        /// Odometry from `from` to `to` measuring translation `dp` (heading frame of `from`) and
-        /// yaw change `dyaw`.
-        pub fn new(from: Key, to: Key, dp: Vector3<f64>, dyaw: f64) -> Self {
-            UavBetweenResidual {
-                keys: [from, to],
-                dp,
-                dyaw,
-            }
-        }
-
-        /// The noiseless measurement between two poses.
-        pub fn relative(a: &UavPose, b: &UavPose) -> (Vector3<f64>, f64) {
-            let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), a.yaw_rad);
-            (
-                rz.inverse() * (b.p_world - a.p_world),
-                wrap_angle(b.yaw_rad - a.yaw_rad),
-            )
-        }
-    }
-
-    impl Residual for UavBetweenResidual {
-        fn keys(&self) -> &[Key] {
-            &self.keys
-        }
-        fn dim(&self) -> usize {
-            4
-        }
-        fn evaluate(
-            &self,
-            values: &Values,
-            jac: Option<&mut Vec<DMatrix<f64>>>,
-        ) -> Result<DVector<f64>, EstimationError> {
-            let a = values.get::<UavPose>(self.keys[0])?;
-            let b = values.get::<UavPose>(self.keys[1])?;
-            let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), a.yaw_rad);
-            let d_world = b.p_world - a.p_world;
-            let d_local = rz.inverse() * d_world;
-            let e = d_local - self.dp;
-            if let Some(j) = jac {
-                j.clear();
-                let rt = *rz.inverse().matrix();
-                // ∂(Rzᵀ d)/∂ψ = −Rzᵀ [e_z]× d.
-                let dpsi = -(rt * skew_z() * d_world);
-                let mut ja = DMatrix::zeros(4, 4);
-                let mut jb = DMatrix::zeros(4, 4);
-                ja.view_mut((0, 0), (3, 3)).copy_from(&(-rt));
-                ja.view_mut((0, 3), (3, 1)).copy_from(&dpsi);
-                ja[(3, 3)] = -1.0;
-                jb.view_mut((0, 0), (3, 3)).copy_from(&rt);
-                jb[(3, 3)] = 1.0;
-                j.push(ja);
-                j.push(jb);
-            }
-            Ok(DVector::from_column_slice(&[
-                e.x,
-                e.y,
-                e.z,
-                wrap_angle(b.yaw_rad - a.yaw_rad - self.dyaw),
-            ]))
-        }
-    }
-
-    /// Range, azimuth and elevation of a landmark in the camera frame:
-    /// `[r − z_r, wrap(az − z_az), el − z_el]`.
-    #[derive(Clone, Debug)]
-    pub struct RangeAzimuthElevationResidual {
-        keys: [Key; 2],
-        camera: CameraExtrinsic,
-        z: [f64; 3],
-    }
-
-    impl RangeAzimuthElevationResidual {
-        /// Observation `z = [range, azimuth, elevation]` of `landmark` from `pose`.
-        pub fn new(pose: Key, landmark: Key, camera: CameraExtrinsic, z: [f64; 3]) -> Self {
-            RangeAzimuthElevationResidual {
-                keys: [pose, landmark],
-                camera,
-                z,
-            }
-        }
-    }
-
-    impl Residual for RangeAzimuthElevationResidual {
-        fn keys(&self) -> &[Key] {
-            &self.keys
-        }
-        fn dim(&self) -> usize {
-            3
-        }
-        fn evaluate(
-            &self,
-            values: &Values,
-            jac: Option<&mut Vec<DMatrix<f64>>>,
-        ) -> Result<DVector<f64>, EstimationError> {
-            let x = values.get::<UavPose>(self.keys[0])?;
-            let l = values.get::<Point3>(self.keys[1])?;
-            let p = self.camera.point_in_camera(x, &l.0);
-            let [r, az, el] = rae(&p);
-            let rho2 = p.x * p.x + p.y * p.y;
-            let rho = rho2.sqrt();
-            if r < 1e-9 || rho < 1e-9 {
-                return Err(EstimationError::NonFinite {
-                    what: "range-azimuth-elevation at zero range",
-                    near: Some(self.keys[1]),
-                });
-            }
-            if let Some(j) = jac {
-                j.clear();
-                // ∂(r, az, el)/∂p_cam.
-                let d_rae = nalgebra::Matrix3::new(
-                    p.x / r,
-                    p.y / r,
-                    p.z / r,
-                    -p.y / rho2,
-                    p.x / rho2,
-                    0.0,
-                    -p.x * p.z / (r * r * rho),
-                    -p.y * p.z / (r * r * rho),
-                    rho / (r * r),
-                );
-                // p_cam = R_cbᵀ (R_wbᵀ (l − p) − t), R_wb = Rz(ψ) R_y R_x.
-                let r_wb = *x.r_world_body().matrix();
-                let r_cw = self.camera.r_body_cam.inverse().matrix() * r_wb.transpose();
-                let d_l = d_rae * r_cw;
-                // ∂R_wbᵀ/∂ψ · v = −R_wbᵀ [e_z]× v.
-                let v = l.0 - x.p_world;
-                let d_psi = d_rae
-                    * (self.camera.r_body_cam.inverse().matrix()
-                        * (-(r_wb.transpose() * skew_z() * v)));
-                let mut jx = DMatrix::zeros(3, 4);
-                jx.view_mut((0, 0), (3, 3)).copy_from(&(-d_l));
-                jx.view_mut((0, 3), (3, 1)).copy_from(&d_psi);
-                j.push(jx);
-                j.push(DMatrix::from_column_slice(3, 3, d_l.as_slice()));
-            }
-            Ok(DVector::from_column_slice(&[
-                r - self.z[0],
-                wrap_angle(az - self.z[1]),
-                el - self.z[2],
-            ]))
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimation::factor::Residual;
-    use nalgebra::DMatrix;
 
     fn small() -> SyntheticParams {
         SyntheticParams {
@@ -744,67 +529,24 @@ mod tests {
         }
     }
 
-    fn central_difference(res: &dyn Residual, values: &Values) -> Vec<DMatrix<f64>> {
-        let mut out = Vec::new();
-        for &k in res.keys() {
-            let v = values.variable(k).unwrap();
-            let n = v.dim();
-            let mut jm = DMatrix::zeros(res.dim(), n);
-            for c in 0..n {
-                let h = 1e-6;
-                let mut d = vec![0.0; n];
-                d[c] = h;
-                let mut plus = values.clone();
-                plus.insert_variable(k, v.retract(&d));
-                d[c] = -h;
-                let mut minus = values.clone();
-                minus.insert_variable(k, v.retract(&d));
-                let col = (res.evaluate(&plus, None).unwrap()
-                    - res.evaluate(&minus, None).unwrap())
-                    / (2.0 * h);
-                jm.set_column(c, &col);
-            }
-            out.push(jm);
-        }
-        out
-    }
-
     #[test]
-    fn provisional_jacobians_match_central_differences() {
-        let cam = CameraExtrinsic::forward_pitched_down(0.4);
-        let mut a = UavPose::new(Vector3::new(1.0, 2.0, 10.0), 0.7);
-        a.roll_rad = 0.03;
-        a.pitch_rad = -0.02;
-        let b = UavPose::new(Vector3::new(2.5, 3.1, 10.4), 1.1);
-        let mut values = Values::new();
-        values.insert(Key::pose(0), a);
-        values.insert(Key::pose(1), b);
-        values.insert(Key::landmark(0), Point3::new(30.0, 25.0, 0.0));
-        let residuals: Vec<Box<dyn Residual>> = vec![
-            Box::new(UavPriorResidual::new(Key::pose(0), b)),
-            Box::new(UavBetweenResidual::new(
-                Key::pose(0),
-                Key::pose(1),
-                Vector3::new(1.0, 0.2, 0.1),
-                0.3,
-            )),
-            Box::new(RangeAzimuthElevationResidual::new(
-                Key::pose(0),
-                Key::landmark(0),
-                cam,
-                [30.0, 0.1, -0.3],
-            )),
-        ];
-        for res in &residuals {
-            let mut jac = Vec::new();
-            res.evaluate(&values, Some(&mut jac)).unwrap();
-            let numeric = central_difference(res.as_ref(), &values);
-            for (an, nu) in jac.iter().zip(&numeric) {
-                assert!(
-                    (an - nu).abs().max() < 1e-6,
-                    "{res:?}: analytic {an} numeric {nu}"
-                );
+    fn landmark_placement_inverts_the_factor_model() {
+        // New landmarks are placed by inverting the observation; the factor library's model
+        // must map them back to the measurement, or initial values would start off biased.
+        let cam = sequence_camera(0.4);
+        let mut x = UavPose::new(Vector3::new(1.0, 2.0, 10.0), 0.7);
+        x.roll_rad = 0.03;
+        x.pitch_rad = -0.02;
+        for z in [[30.0, 0.1, -0.3], [12.0, -0.6, -0.1], [55.0, 0.4, 0.2]] {
+            let l = landmark_from_observation(&cam, &x, z);
+            let pred = crate::estimation::factors::predict_range_azimuth_elevation(&x, &l.0, &cam)
+                .unwrap();
+            let back = [pred.z.range_m, pred.z.azimuth_rad, pred.z.elevation_rad];
+            for (a, b) in back.iter().zip(z) {
+                assert!((a - b).abs() < 1e-12, "{back:?} vs {z:?}");
             }
+            let p = point_in_camera(&cam, &x, &l.0);
+            assert!((p - pred.p_cam).norm() < 1e-12);
         }
     }
 

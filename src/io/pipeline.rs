@@ -79,12 +79,7 @@ impl Default for SolveOptions {
             stage_iterations: 2,
             marginal: None,
             max_iterations: 100,
-            // The smoother's default gradient tolerance (1e-6) stops 2.4e-5 relative above the
-            // batch optimum on w100.graph; 1e-9 ends at it.
-            smoother: SmootherParams {
-                gradient_tolerance: 1e-9,
-                ..SmootherParams::default()
-            },
+            smoother: SmootherParams::default(),
         }
     }
 }

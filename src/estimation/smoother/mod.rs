@@ -50,9 +50,14 @@ pub struct SmootherParams {
     pub engine: Engine,
     /// [`Engine::Local`]: rings of neighbours added around the disturbed variables at first.
     pub local_hops: usize,
-    /// [`Engine::Local`]: a boundary variable joins the region when moving it alone would lower
-    /// chi2 by more than this (`gᵀ D⁻¹ g`).
-    pub gradient_tolerance: f64,
+    /// [`Engine::Local`]: the region grows until the chi2 decrease still available outside it,
+    /// summed over variables (`Σ gᵀ D⁻¹ g`, D each variable's diagonal Hessian block), is at
+    /// most this fraction of chi2.
+    pub decrease_tolerance: f64,
+    /// [`Engine::Local`]: within a round, a factor is relinearised once one of its variables
+    /// moves more than this (tangent ∞-norm) from its linearisation point; until then its linear
+    /// model stands in for it.
+    pub relinearize_threshold: f64,
 }
 
 impl Default for SmootherParams {
@@ -62,8 +67,9 @@ impl Default for SmootherParams {
             step_tolerance: 1e-6,
             relative_chi2_tolerance: 1e-12,
             engine: Engine::Local,
-            local_hops: 2,
-            gradient_tolerance: 1e-6,
+            local_hops: 1,
+            decrease_tolerance: 1e-9,
+            relinearize_threshold: 1e-4,
         }
     }
 }
@@ -212,13 +218,14 @@ impl Smoother {
             chi2_before += f.chi2(&self.values)?;
         }
         self.local.add_factors(&self.factors, n_old);
-        let mut undo = BTreeMap::new();
+        let mut undo = local::Undo::default();
         match self.local.optimize(
             &self.params,
             &self.factors,
             &mut self.values,
             n_old,
             new_keys,
+            chi2_before,
             &mut undo,
         ) {
             Ok(r) => Ok(UpdateReport {
@@ -231,9 +238,10 @@ impl Smoother {
                 reeliminated_variables: r.region_variables,
             }),
             Err(e) => {
-                for (k, v) in undo {
+                for (k, v) in std::mem::take(&mut undo.values) {
                     self.values.insert_variable(k, v);
                 }
+                self.local.restore(undo);
                 Err(e)
             }
         }

@@ -87,7 +87,8 @@ fn check_matches_batch_every_step(engine: Engine) {
         // The batch solve starts from its own previous optimum plus the new initial values.
         let (batch, batch_chi2) = dense_batch(&all, &batch_start);
         batch_start = batch;
-        let rel = (report.chi2_after - batch_chi2).abs() / batch_chi2;
+        // Relative, with an absolute floor for the first steps where chi2 is round-off (~1e-28).
+        let rel = (report.chi2_after - batch_chi2).abs() / batch_chi2.max(1e-9);
         assert!(
             rel < 1e-6,
             "step {}: smoother chi2 {} batch {} (rel {rel:e})",
@@ -95,7 +96,13 @@ fn check_matches_batch_every_step(engine: Engine) {
             report.chi2_after,
             batch_chi2
         );
-        assert!((s.chi2() - total_chi2(&all, s.estimate()).unwrap()).abs() <= 1e-9 * s.chi2());
+        let exact = total_chi2(&all, s.estimate()).unwrap();
+        assert!(
+            (s.chi2() - exact).abs() <= 1e-9 * s.chi2() + 1e-12,
+            "step {}: reported chi2 {} but the factors give {exact}",
+            step.index,
+            s.chi2()
+        );
     }
     // And at the end from a cold start: dead reckoning for every variable.
     let mut cold = Values::new();
