@@ -64,6 +64,9 @@ fn fmadd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
     if FMA { a.mul_add(b, c) } else { a * b + c }
 }
 
+/// Observations per batched update (rank 3·GROUP).
+const GROUP: usize = 4;
+
 /// Width of the fixed chunks the inner loops run over (one AVX-512 register, two AVX2 ones).
 const LANES: usize = 8;
 
@@ -210,8 +213,10 @@ fn forward_pass_with<const FMA: bool>(
             let off = st.offset(v).ok_or(t + 1)?;
             batch.push((off, i));
         }
-        if !batch.is_empty() {
-            update::<FMA>(&mut st, step, &batch, &mut w, &mut sm).ok_or(t + 1)?;
+        // In groups: the update's cost is shared by the group, while the triangular solve
+        // grows with the square of its size.
+        for group in batch.chunks(GROUP) {
+            update::<FMA>(&mut st, step, group, &mut w, &mut sm).ok_or(t + 1)?;
         }
 
         let s = st.stride;
@@ -304,7 +309,30 @@ fn update<const FMA: bool>(
     let rows = 3 * batch.len();
     // W = H P: row 3c+a = Σ_k H_x[a,k] P_k + Σ_k H_l[a,k] P_{v+k}, the three rows of an
     // observation from one pass over its seven rows of P.
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        for (c, &(v, oi)) in batch.iter().enumerate() {
+            let o = &step.observations[oi];
+            let h: [[f64; 7]; 3] = std::array::from_fn(|a| {
+                [
+                    o.h_pose[(a, 0)],
+                    o.h_pose[(a, 1)],
+                    o.h_pose[(a, 2)],
+                    o.h_pose[(a, 3)],
+                    o.h_l[(a, 0)],
+                    o.h_l[(a, 1)],
+                    o.h_l[(a, 2)],
+                ]
+            });
+            // SAFETY: only instantiated inside the AVX2+FMA pass; the bounds hold by the
+            // stride's construction (checked in the kernel's debug assertions).
+            unsafe { avx2::gather(&st.p, s, n, [0, 1, 2, 3, v, v + 1, v + 2], &h, w, 3 * c) };
+        }
+    }
     for (c, &(v, oi)) in batch.iter().enumerate() {
+        if cfg!(target_arch = "x86_64") && FMA {
+            break;
+        }
         let o = &step.observations[oi];
         let h: [[f64; 7]; 3] = std::array::from_fn(|a| {
             [
@@ -376,7 +404,15 @@ fn update<const FMA: bool>(
         }
     }
     // Y = L⁻¹ W, row by row (forward substitution over the rows of W), chunk by chunk.
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: as for the gather.
+        unsafe { avx2::forward_substitute(w, s, n, sm, rows) };
+    }
     for ch in 0..chunks {
+        if cfg!(target_arch = "x86_64") && FMA {
+            break;
+        }
         let j0 = ch * LANES;
         for b in 0..rows {
             let mut acc: [f64; LANES] = w[b * s + j0..b * s + j0 + LANES].try_into().unwrap();
@@ -399,6 +435,13 @@ fn update<const FMA: bool>(
     // overwrites the one, the other is never read).
     // Always four whole rows: rows past the live size are padding (the stride is a multiple of
     // 8, so they exist), and fixed-size blocks keep the accumulators in registers.
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: as for the gather.
+        unsafe { avx2::subtract_gram_lower(&mut st.p, s, n, w, rows) };
+        st.mirror_lower();
+        return Some(());
+    }
     let mut i0 = 0;
     while i0 < n {
         let row_chunks = (i0 + 4).min(n).div_ceil(LANES);
@@ -427,6 +470,131 @@ fn update<const FMA: bool>(
     }
     st.mirror_lower();
     Some(())
+}
+
+/// The AVX2 + FMA kernels of the batched update. Each works on row-major blocks of stride `s` (a
+/// multiple of 8, at least the live size `n` rounded up to 8), reading and writing whole chunks
+/// of 4 or 8 columns past `n` into the padding, never past the stride.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    /// Rows `r0..r0+3` of `w`: `w[r0+a][j] = Σ_k h[a][k]·p[src[k]][j]` for j < n (rounded up to 4).
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn gather(
+        p: &[f64],
+        s: usize,
+        n: usize,
+        src: [usize; 7],
+        h: &[[f64; 7]; 3],
+        w: &mut [f64],
+        r0: usize,
+    ) {
+        debug_assert!(s.is_multiple_of(8) && n <= s && (r0 + 3) * s <= w.len());
+        debug_assert!(src.iter().all(|&k| (k + 1) * s <= p.len()));
+        let pp = p.as_ptr();
+        let wp = w.as_mut_ptr();
+        let hv: [[__m256d; 7]; 3] =
+            std::array::from_fn(|a| std::array::from_fn(|k| _mm256_set1_pd(h[a][k])));
+        let mut j = 0;
+        while j < n {
+            let mut acc = [_mm256_setzero_pd(); 3];
+            for k in 0..7 {
+                // SAFETY: src[k] < s rows and j + 4 <= s columns (debug-asserted above).
+                let x = unsafe { _mm256_loadu_pd(pp.add(src[k] * s + j)) };
+                for a in 0..3 {
+                    acc[a] = _mm256_fmadd_pd(hv[a][k], x, acc[a]);
+                }
+            }
+            for a in 0..3 {
+                // SAFETY: row r0 + a < w.len() / s.
+                unsafe { _mm256_storeu_pd(wp.add((r0 + a) * s + j), acc[a]) };
+            }
+            j += 4;
+        }
+    }
+
+    /// `Y = L⁻¹ W` in place on the first `rows` rows of `w`, with the lower Cholesky factor `l`
+    /// (`rows × rows`, row-major).
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn forward_substitute(
+        w: &mut [f64],
+        s: usize,
+        n: usize,
+        l: &[f64],
+        rows: usize,
+    ) {
+        debug_assert!(
+            s.is_multiple_of(8) && n <= s && rows * s <= w.len() && rows * rows <= l.len()
+        );
+        let wp = w.as_mut_ptr();
+        let mut j = 0;
+        while j < n {
+            for b in 0..rows {
+                // SAFETY: rows b, c < rows and columns j..j+8 <= s.
+                unsafe {
+                    let mut a0 = _mm256_loadu_pd(wp.add(b * s + j));
+                    let mut a1 = _mm256_loadu_pd(wp.add(b * s + j + 4));
+                    for c in 0..b {
+                        let f = _mm256_set1_pd(*l.get_unchecked(b * rows + c));
+                        a0 = _mm256_fnmadd_pd(f, _mm256_loadu_pd(wp.add(c * s + j)), a0);
+                        a1 = _mm256_fnmadd_pd(f, _mm256_loadu_pd(wp.add(c * s + j + 4)), a1);
+                    }
+                    let inv = _mm256_set1_pd(1.0 / *l.get_unchecked(b * rows + b));
+                    _mm256_storeu_pd(wp.add(b * s + j), _mm256_mul_pd(a0, inv));
+                    _mm256_storeu_pd(wp.add(b * s + j + 4), _mm256_mul_pd(a1, inv));
+                }
+            }
+            j += 8;
+        }
+    }
+
+    /// `P ← P − Yᵀ Y` on the lower triangle (in blocks of 4 rows × 8 columns, which may spill
+    /// into the upper triangle and the padding), `Y` the first `rows` rows of `y`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn subtract_gram_lower(
+        p: &mut [f64],
+        s: usize,
+        n: usize,
+        y: &[f64],
+        rows: usize,
+    ) {
+        debug_assert!(s.is_multiple_of(8) && n <= s && s * s <= p.len() && rows * s <= y.len());
+        let pp = p.as_mut_ptr();
+        let yp = y.as_ptr();
+        let mut i0 = 0;
+        while i0 < n {
+            let jend = (i0 + 4).min(n);
+            let mut j = 0;
+            while j < jend {
+                // SAFETY: rows i0..i0+4 <= s (s is a multiple of 4 and i0 < n <= s), columns
+                // j..j+8 <= s, rows of y below `rows`.
+                unsafe {
+                    let mut acc = [[_mm256_setzero_pd(); 2]; 4];
+                    for r in 0..4 {
+                        acc[r][0] = _mm256_loadu_pd(pp.add((i0 + r) * s + j));
+                        acc[r][1] = _mm256_loadu_pd(pp.add((i0 + r) * s + j + 4));
+                    }
+                    for b in 0..rows {
+                        let yb = yp.add(b * s);
+                        let y0 = _mm256_loadu_pd(yb.add(j));
+                        let y1 = _mm256_loadu_pd(yb.add(j + 4));
+                        for r in 0..4 {
+                            let c = _mm256_broadcast_sd(&*yb.add(i0 + r));
+                            acc[r][0] = _mm256_fnmadd_pd(c, y0, acc[r][0]);
+                            acc[r][1] = _mm256_fnmadd_pd(c, y1, acc[r][1]);
+                        }
+                    }
+                    for r in 0..4 {
+                        _mm256_storeu_pd(pp.add((i0 + r) * s + j), acc[r][0]);
+                        _mm256_storeu_pd(pp.add((i0 + r) * s + j + 4), acc[r][1]);
+                    }
+                }
+                j += 8;
+            }
+            i0 += 4;
+        }
+    }
 }
 
 #[cfg(test)]
