@@ -2,11 +2,11 @@
 //! until what is left outside it is worth less than a set fraction of chi2.
 //!
 //! **Bookkeeping.** Between updates the estimate is the optimum up to a bookkept remainder:
-//! every variable whose gradient is not negligible is in `pending`, with its gradient `g` and
-//! the chi2 decrease `gᵀ D⁻¹ g` that moving it alone would buy (D its diagonal Hessian block).
-//! An update disturbs only the new variables and the variables its factors touch. The engine
-//! runs Gauss-Newton on a region `R` (those variables and `local_hops` rings of neighbours)
-//! with everything outside held fixed. Only factors touching `R` change, so the gradient of a
+//! every variable whose gradient is not negligible is pending, with its gradient `g` and the
+//! chi2 decrease `gᵀ D⁻¹ g` that moving it alone would buy (D its diagonal Hessian block). An
+//! update disturbs only the new variables and the variables its factors touch. The engine runs
+//! Gauss-Newton on a region `R` (those variables and `local_hops` rings of neighbours) with
+//! everything outside held fixed. Only factors touching `R` change, so the gradient of a
 //! boundary variable moves by the change of those factors' `J_kᵀ r` over the round; no extra
 //! linearisation is needed to know it. While the pending decreases sum to more than
 //! `decrease_tolerance · chi2`, the largest join `R` (with rings of neighbours, twice as many
@@ -17,15 +17,15 @@
 //! linearisation at the points of its variables; the factor's residual is its linear model
 //! `b + Σ J_k (x_k ⊖ θ_k)`. A variable is relinearised (θ ← x, its factors recomputed) when it
 //! has moved more than `relinearize_threshold` from θ, so a Gauss-Newton iteration costs the
-//! factors of the variables that moved, not all of the region's: the observations of old poses
-//! that a new observation barely nudges are not recomputed. At the end of a round every
+//! factors of the variables that moved, not all of the region's. At the end of a round every
 //! variable that moved more than [`EXACT_THRESHOLD`] is relinearised, so chi2 and the gradients
 //! the next update starts from are those of the factors themselves, not of a model.
 //!
-//! The region's linear system uses the batch solver's machinery (block AMD ordering, the CSC
-//! pattern with precomputed scatter slots, faer's sparse Cholesky), analysed once per round.
-//! Linearisation runs on the rayon pool with results in factor order, so the outcome does not
-//! depend on the thread count.
+//! Variables and factors are held in dense arrays (keys map to indices once), and regions are
+//! marked in scratch arrays, so a round costs what its factors cost. The region's linear system
+//! uses the batch solver's machinery (block AMD ordering, the CSC pattern with precomputed
+//! scatter slots, faer's sparse Cholesky), analysed once per round. Linearisation runs on the
+//! rayon pool with results in factor order, so the outcome does not depend on the thread count.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -63,6 +63,19 @@ struct Cached {
     chi2: f64,
 }
 
+/// One variable's state.
+#[derive(Clone, Debug)]
+struct Var {
+    key: Key,
+    /// Factors touching it, in index order.
+    factors: Vec<u32>,
+    /// Linearisation point.
+    theta: Variable,
+    pending: Option<Pending>,
+    /// Diagonal Hessian block at its last solve (for `gᵀ D⁻¹ g`).
+    hessian_diagonal: Option<DMatrix<f64>>,
+}
+
 /// Pending gradients worth less than this fraction of the tolerance are forgotten, so the store
 /// holds what matters and stays small (checked against batch solves: see the module tests and
 /// `bench smoother`, which reports the distance from the batch optimum).
@@ -76,38 +89,48 @@ const PARALLEL_FACTORS: usize = 64;
 /// square of the move times the curvature (~1e-12 whitened), far below any tolerance.
 pub(crate) const EXACT_THRESHOLD: f64 = 1e-6;
 
-/// Variable → factor adjacency, linearisation cache and the bookkept remainder.
+/// Variables, factor adjacency, linearisation cache and the bookkept remainder.
 #[derive(Debug, Default)]
 pub(crate) struct LocalEngine {
-    adjacency: BTreeMap<Key, Vec<usize>>,
-    pending: BTreeMap<Key, Pending>,
-    /// Diagonal Hessian block of each variable at its last solve (for `gᵀ D⁻¹ g`).
-    hessian_diagonal: BTreeMap<Key, DMatrix<f64>>,
-    /// Linearisation point of each variable.
-    theta: BTreeMap<Key, Variable>,
-    /// Per factor index: its linearisation at the points of its variables.
+    index: BTreeMap<Key, u32>,
+    vars: Vec<Var>,
+    /// Per factor: its variables, in the factor's key order.
+    factor_vars: Vec<Vec<u32>>,
+    /// Per factor: its linearisation at the points of its variables.
     cache: Vec<Option<Cached>>,
-    /// Per factor index: its chi2 at the current estimate.
+    /// Per factor: its chi2 at the current estimate.
     chi2_now: Vec<f64>,
+    /// Variables with a pending gradient.
+    pending: BTreeSet<u32>,
+    /// Scratch: per variable, the epoch it was last marked in (regions, boundaries).
+    var_mark: Vec<u32>,
+    /// Scratch: per variable, its position in the current round's touched list.
+    var_slot: Vec<u32>,
+    /// Scratch: per factor, the epoch it was last marked in.
+    factor_mark: Vec<u32>,
+    epoch: u32,
 }
 
 /// What an update changed, to restore if it fails.
 #[derive(Debug, Default)]
 pub(crate) struct Undo {
     pub values: BTreeMap<Key, Variable>,
-    pending: BTreeMap<Key, Option<Pending>>,
-    hessian_diagonal: BTreeMap<Key, Option<DMatrix<f64>>>,
-    theta: BTreeMap<Key, Option<Variable>>,
+    vars: BTreeMap<u32, (Variable, Option<Pending>, Option<DMatrix<f64>>)>,
     cache: BTreeMap<usize, (Option<Cached>, f64)>,
 }
 
-/// The linear system of one round: the region's factors restricted to the region's keys, with
-/// the tangent offsets `x ⊖ θ` of every key they touch.
-struct Round<'a> {
+/// One round's working set: the region, its factors, every variable those factors touch with
+/// its offset `x ⊖ θ`, and the restricted linear factors.
+struct Round {
+    /// Region variables, in index order.
+    region: Vec<u32>,
+    /// Factors touching the region, in index order.
     fidx: Vec<usize>,
-    region: &'a BTreeSet<Key>,
-    /// `x ⊖ θ` of every key of the region's factors.
-    offset: BTreeMap<Key, DVector<f64>>,
+    /// Every variable of those factors (region first, then boundary), and their offsets.
+    touched: Vec<u32>,
+    offset: Vec<DVector<f64>>,
+    /// Per factor position: the touched-slot of each of its variables.
+    slots: Vec<Vec<u32>>,
     /// Per factor position: the restricted linear factor, `b` the model residual at `x`.
     restricted: Vec<LinearFactor>,
     /// Per factor position: chi2 of the model at `x`.
@@ -122,54 +145,110 @@ struct RoundReport {
 }
 
 impl LocalEngine {
-    /// Registers factors `from..` of `factors` in the adjacency.
-    pub(crate) fn add_factors(&mut self, factors: &[Box<dyn Factor>], from: usize) {
-        self.cache.resize(factors.len(), None);
-        self.chi2_now.resize(factors.len(), 0.0);
-        for (i, f) in factors.iter().enumerate().skip(from) {
-            for &k in f.keys() {
-                let list = self.adjacency.entry(k).or_default();
-                if list.last() != Some(&i) {
-                    list.push(i);
-                }
-            }
+    fn next_epoch(&mut self) -> u32 {
+        self.epoch = self.epoch.wrapping_add(1);
+        if self.epoch == 0 {
+            self.var_mark.fill(0);
+            self.factor_mark.fill(0);
+            self.epoch = 1;
         }
+        self.epoch
     }
 
-    /// Drops factors with index ≥ `n` and the listed keys (undo of a failed update).
+    /// Registers factors `from..` of `factors` and the variables they or `new_keys` introduce
+    /// (linearised first at their values in `values`).
+    pub(crate) fn add_factors(
+        &mut self,
+        factors: &[Box<dyn Factor>],
+        from: usize,
+        new_keys: &[Key],
+        values: &Values,
+    ) -> Result<(), EstimationError> {
+        for &k in new_keys {
+            self.var_of(k, values)?;
+        }
+        self.cache.resize(factors.len(), None);
+        self.chi2_now.resize(factors.len(), 0.0);
+        self.factor_mark.resize(factors.len(), 0);
+        self.factor_vars.truncate(from);
+        for (i, f) in factors.iter().enumerate().skip(from) {
+            let mut ids = Vec::with_capacity(f.keys().len());
+            for &k in f.keys() {
+                let v = self.var_of(k, values)?;
+                let list = &mut self.vars[v as usize].factors;
+                if list.last() != Some(&(i as u32)) {
+                    list.push(i as u32);
+                }
+                ids.push(v);
+            }
+            self.factor_vars.push(ids);
+        }
+        Ok(())
+    }
+
+    fn var_of(&mut self, key: Key, values: &Values) -> Result<u32, EstimationError> {
+        if let Some(&v) = self.index.get(&key) {
+            return Ok(v);
+        }
+        let theta = values
+            .variable(key)
+            .ok_or(EstimationError::MissingKey(key))?
+            .clone();
+        let v = self.vars.len() as u32;
+        self.index.insert(key, v);
+        self.vars.push(Var {
+            key,
+            factors: Vec::new(),
+            theta,
+            pending: None,
+            hessian_diagonal: None,
+        });
+        self.var_mark.push(0);
+        self.var_slot.push(0);
+        Ok(v)
+    }
+
+    /// Drops factors with index ≥ `n` and the listed keys (undo of a failed update; the keys
+    /// were added by the failed update, so they are the last variables).
     pub(crate) fn truncate(&mut self, n: usize, removed_keys: &[Key]) {
-        for list in self.adjacency.values_mut() {
-            while list.last().is_some_and(|&i| i >= n) {
-                list.pop();
+        let mut first_removed = self.vars.len();
+        for k in removed_keys {
+            if let Some(v) = self.index.remove(k) {
+                first_removed = first_removed.min(v as usize);
+                self.pending.remove(&v);
             }
         }
-        for k in removed_keys {
-            self.adjacency.remove(k);
-            self.theta.remove(k);
-            self.pending.remove(k);
-            self.hessian_diagonal.remove(k);
+        for v in &self.vars[first_removed..] {
+            self.index.remove(&v.key);
         }
-        self.adjacency.retain(|_, l| !l.is_empty());
+        self.pending.retain(|&v| (v as usize) < first_removed);
+        self.vars.truncate(first_removed);
+        self.var_mark.truncate(first_removed);
+        self.var_slot.truncate(first_removed);
+        for v in &mut self.vars {
+            while v.factors.last().is_some_and(|&i| i as usize >= n) {
+                v.factors.pop();
+            }
+        }
+        self.factor_vars.truncate(n);
         self.cache.truncate(n);
         self.chi2_now.truncate(n);
+        self.factor_mark.truncate(n);
     }
 
     /// Restores the bookkeeping an update changed (values are restored by the caller).
     pub(crate) fn restore(&mut self, undo: Undo) {
-        fn put<K: Ord, V>(map: &mut BTreeMap<K, V>, k: K, v: Option<V>) {
-            match v {
-                Some(v) => map.insert(k, v),
-                None => map.remove(&k),
-            };
-        }
-        for (k, p) in undo.pending {
-            put(&mut self.pending, k, p);
-        }
-        for (k, h) in undo.hessian_diagonal {
-            put(&mut self.hessian_diagonal, k, h);
-        }
-        for (k, t) in undo.theta {
-            put(&mut self.theta, k, t);
+        for (v, (theta, pending, h)) in undo.vars {
+            if let Some(var) = self.vars.get_mut(v as usize) {
+                var.theta = theta;
+                var.hessian_diagonal = h;
+                if pending.is_some() {
+                    self.pending.insert(v);
+                } else {
+                    self.pending.remove(&v);
+                }
+                var.pending = pending;
+            }
         }
         for (i, (c, chi2)) in undo.cache {
             if i < self.cache.len() {
@@ -181,68 +260,62 @@ impl LocalEngine {
 
     /// The sum of the pending decreases (the bookkept distance from the optimum, in chi2).
     pub(crate) fn pending_decrease(&self) -> f64 {
-        self.pending.values().map(|p| p.decrease).sum()
+        self.pending
+            .iter()
+            .filter_map(|&v| self.vars[v as usize].pending.as_ref())
+            .map(|p| p.decrease)
+            .sum()
     }
 
-    fn set_pending(&mut self, undo: &mut Undo, key: Key, value: Option<Pending>) {
-        let old = match &value {
-            Some(p) => self.pending.insert(key, p.clone()),
-            None => self.pending.remove(&key),
-        };
-        undo.pending.entry(key).or_insert(old);
+    fn save_var(&self, undo: &mut Undo, v: u32) {
+        undo.vars.entry(v).or_insert_with(|| {
+            let var = &self.vars[v as usize];
+            (
+                var.theta.clone(),
+                var.pending.clone(),
+                var.hessian_diagonal.clone(),
+            )
+        });
     }
 
-    fn set_theta(&mut self, undo: &mut Undo, key: Key, value: Variable) {
-        let old = self.theta.insert(key, value);
-        undo.theta.entry(key).or_insert(old);
+    fn set_pending(&mut self, undo: &mut Undo, v: u32, value: Option<Pending>) {
+        self.save_var(undo, v);
+        if value.is_some() {
+            self.pending.insert(v);
+        } else {
+            self.pending.remove(&v);
+        }
+        self.vars[v as usize].pending = value;
     }
 
-    fn neighbours(&self, factors: &[Box<dyn Factor>], set: &BTreeSet<Key>) -> BTreeSet<Key> {
-        let mut out = BTreeSet::new();
-        for k in set {
-            for &fi in self.adjacency.get(k).map(Vec::as_slice).unwrap_or(&[]) {
-                for &n in factors[fi].keys() {
-                    if !set.contains(&n) {
-                        out.insert(n);
+    /// Adds `seeds` and `hops` rings of their neighbours to the region marked with `epoch`.
+    fn expand(&mut self, seeds: &[u32], hops: usize, epoch: u32, region: &mut Vec<u32>) {
+        let mut frontier: Vec<u32> = Vec::new();
+        for &v in seeds {
+            if self.var_mark[v as usize] != epoch {
+                self.var_mark[v as usize] = epoch;
+                region.push(v);
+                frontier.push(v);
+            }
+        }
+        for _ in 0..hops {
+            let mut next = Vec::new();
+            for &v in &frontier {
+                for &f in &self.vars[v as usize].factors {
+                    for &n in &self.factor_vars[f as usize] {
+                        if self.var_mark[n as usize] != epoch {
+                            self.var_mark[n as usize] = epoch;
+                            region.push(n);
+                            next.push(n);
+                        }
                     }
                 }
             }
-        }
-        out
-    }
-
-    fn expand(
-        &self,
-        factors: &[Box<dyn Factor>],
-        seeds: &BTreeSet<Key>,
-        hops: usize,
-        into: &mut BTreeSet<Key>,
-    ) {
-        let mut frontier: BTreeSet<Key> =
-            seeds.iter().filter(|k| into.insert(**k)).copied().collect();
-        for _ in 0..hops {
-            let next: BTreeSet<Key> = self
-                .neighbours(factors, &frontier)
-                .into_iter()
-                .filter(|k| !into.contains(k))
-                .collect();
             if next.is_empty() {
                 break;
             }
-            into.extend(next.iter().copied());
             frontier = next;
         }
-    }
-
-    /// Factors touching any key of `region`, in index order.
-    fn factors_of(&self, region: &BTreeSet<Key>) -> Vec<usize> {
-        let mut set = BTreeSet::new();
-        for k in region {
-            if let Some(l) = self.adjacency.get(k) {
-                set.extend(l.iter().copied());
-            }
-        }
-        set.into_iter().collect()
     }
 
     /// Re-optimises after factors `first_new..` and the variables `new_keys` were added.
@@ -258,17 +331,17 @@ impl LocalEngine {
         chi2_total: f64,
         undo: &mut Undo,
     ) -> Result<LocalReport, EstimationError> {
-        for &k in new_keys {
-            let v = values.variable(k).ok_or(EstimationError::MissingKey(k))?;
-            self.set_theta(undo, k, v.clone());
+        let mut seeds: Vec<u32> = Vec::new();
+        for k in new_keys {
+            seeds.push(self.index[k]);
         }
-        let mut seeds: BTreeSet<Key> = new_keys.iter().copied().collect();
-        for f in &factors[first_new..] {
-            seeds.extend(f.keys().iter().copied());
+        for f in first_new..factors.len() {
+            seeds.extend_from_slice(&self.factor_vars[f]);
         }
+        let region_epoch = self.next_epoch();
         let mut hops = params.local_hops;
-        let mut region = BTreeSet::new();
-        self.expand(factors, &seeds, hops, &mut region);
+        let mut region = Vec::new();
+        self.expand(&seeds, hops, region_epoch, &mut region);
         let mut report = LocalReport {
             iterations: 0,
             chi2_delta: 0.0,
@@ -278,8 +351,16 @@ impl LocalEngine {
         let mut fresh_from = first_new;
         loop {
             let tolerance = params.decrease_tolerance * (chi2_total + report.chi2_delta).max(1e-12);
+            region.sort_unstable();
             let round = self.solve_region(
-                params, factors, values, &region, fresh_from, tolerance, undo,
+                params,
+                factors,
+                values,
+                &region,
+                region_epoch,
+                fresh_from,
+                tolerance,
+                undo,
             )?;
             fresh_from = factors.len();
             report.iterations += round.iterations;
@@ -287,24 +368,34 @@ impl LocalEngine {
             report.chi2_delta += round.chi2_delta;
             report.region_variables += region.len();
             let total = self.pending_decrease();
-            if total <= tolerance || region.len() >= values.len() {
+            if total <= tolerance || region.len() >= self.vars.len() {
                 return Ok(report);
             }
             // The largest remainders join the region until what stays out is half the tolerance.
-            let mut by_size: Vec<(Key, f64)> =
-                self.pending.iter().map(|(k, p)| (*k, p.decrease)).collect();
-            by_size.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+            let mut by_size: Vec<(f64, u32)> = self
+                .pending
+                .iter()
+                .map(|&v| {
+                    let d = self.vars[v as usize]
+                        .pending
+                        .as_ref()
+                        .map_or(0.0, |p| p.decrease);
+                    (d, v)
+                })
+                .collect();
+            by_size.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
             let mut left = total;
-            let mut violators = BTreeSet::new();
-            for (k, d) in by_size {
+            let mut violators = Vec::new();
+            for (d, v) in by_size {
                 if left <= 0.5 * tolerance {
                     break;
                 }
-                violators.insert(k);
+                violators.push(v);
                 left -= d;
             }
             hops = (hops * 2).max(1);
-            self.expand(factors, &violators, hops, &mut region);
+            // Region marks stay valid across rounds (same epoch), so growth only adds.
+            self.expand(&violators, hops, region_epoch, &mut region);
         }
     }
 
@@ -315,13 +406,14 @@ impl LocalEngine {
         which: &[usize],
         undo: &mut Undo,
     ) -> Result<(), EstimationError> {
-        let theta = &self.theta;
+        let vars = &self.vars;
+        let factor_vars = &self.factor_vars;
         let one = |&i: &usize| -> Result<Cached, EstimationError> {
             // The factor's keys at their linearisation points, as a small Values.
             let mut at = Values::new();
-            for &k in factors[i].keys() {
-                let v = theta.get(&k).ok_or(EstimationError::MissingKey(k))?;
-                at.insert_variable(k, v.clone());
+            for &v in &factor_vars[i] {
+                let var = &vars[v as usize];
+                at.insert_variable(var.key, var.theta.clone());
             }
             let (linear, chi2) = factors[i].linearize_with_chi2(&at)?;
             Ok(Cached { linear, chi2 })
@@ -338,46 +430,55 @@ impl LocalEngine {
         Ok(())
     }
 
-    /// Moves the linearisation point of the region keys whose offset exceeds `threshold` to
-    /// the current estimate and relinearises their factors. Returns the factors relinearised.
+    /// Moves the linearisation point of the region variables whose offset exceeds
+    /// `threshold` to the current estimate and relinearises their factors. Returns the number
+    /// of factors relinearised.
     fn relinearize_moved(
         &mut self,
         factors: &[Box<dyn Factor>],
         values: &Values,
-        round: &mut Round<'_>,
+        round: &mut Round,
         threshold: f64,
         undo: &mut Undo,
     ) -> Result<usize, EstimationError> {
-        let moved: Vec<Key> = round
-            .region
-            .iter()
-            .copied()
-            .filter(|k| round.offset.get(k).is_some_and(|d| d.amax() > threshold))
-            .collect();
-        if moved.is_empty() {
+        let epoch = self.next_epoch();
+        let mut stale = Vec::new();
+        for s in 0..round.region.len() {
+            if round.offset[s].amax() <= threshold {
+                continue;
+            }
+            let v = round.region[s];
+            self.save_var(undo, v);
+            let key = self.vars[v as usize].key;
+            self.vars[v as usize].theta = values
+                .variable(key)
+                .ok_or(EstimationError::MissingKey(key))?
+                .clone();
+            round.offset[s].fill(0.0);
+            for &f in &self.vars[v as usize].factors {
+                if self.factor_mark[f as usize] != epoch {
+                    self.factor_mark[f as usize] = epoch;
+                    stale.push(f as usize);
+                }
+            }
+        }
+        if stale.is_empty() {
             return Ok(0);
         }
-        let mut stale = BTreeSet::new();
-        for &k in &moved {
-            let v = values.variable(k).ok_or(EstimationError::MissingKey(k))?;
-            self.set_theta(undo, k, v.clone());
-            let d = round.offset.get_mut(&k).expect("moved keys have offsets");
-            d.fill(0.0);
-            stale.extend(self.adjacency.get(&k).map(Vec::as_slice).unwrap_or(&[]));
-        }
-        let stale: Vec<usize> = stale.into_iter().collect();
+        stale.sort_unstable();
         self.linearize(factors, &stale, undo)?;
-        // Restricted Jacobians of the relinearised factors.
+        // Restricted Jacobians of the relinearised factors (their marks are this epoch).
         for (pos, &i) in round.fidx.iter().enumerate() {
-            if stale.binary_search(&i).is_ok() {
-                let c = self.cache[i].as_ref().expect("just linearised");
-                let r = &mut round.restricted[pos];
-                let mut next = 0;
-                for (k, j) in c.linear.keys.iter().zip(&c.linear.jacobians) {
-                    if round.region.contains(k) {
-                        r.jacobians[next].copy_from(j);
-                        next += 1;
-                    }
+            if self.factor_mark[i] != epoch {
+                continue;
+            }
+            let c = self.cache[i].as_ref().expect("just linearised");
+            let r = &mut round.restricted[pos];
+            let mut next = 0;
+            for (&slot, j) in round.slots[pos].iter().zip(&c.linear.jacobians) {
+                if (slot as usize) < round.region.len() {
+                    r.jacobians[next].copy_from(j);
+                    next += 1;
                 }
             }
         }
@@ -385,16 +486,17 @@ impl LocalEngine {
     }
 
     /// Recomputes every factor's model residual and chi2 from the offsets.
-    fn update_model(&self, factors: &[Box<dyn Factor>], round: &mut Round<'_>) {
-        for (pos, &i) in round.fidx.iter().enumerate() {
-            let c = self.cache[i]
+    fn update_model(&self, round: &mut Round) {
+        for pos in 0..round.fidx.len() {
+            let c = self.cache[round.fidx[pos]]
                 .as_ref()
                 .expect("region factors are linearised");
             let b = &mut round.restricted[pos].b;
             b.copy_from(&c.linear.b);
             let mut moved = false;
-            for (k, j) in factors[i].keys().iter().zip(&c.linear.jacobians) {
-                if let Some(d) = round.offset.get(k).filter(|d| d.amax() > 0.0) {
+            for (&slot, j) in round.slots[pos].iter().zip(&c.linear.jacobians) {
+                let d = &round.offset[slot as usize];
+                if d.amax() > 0.0 {
                     b.gemv(1.0, j, d, 1.0);
                     moved = true;
                 }
@@ -409,14 +511,17 @@ impl LocalEngine {
         }
     }
 
-    /// Σ J_kᵀ r over the region's factors for each boundary key (optionally only factors with
-    /// index below `below`), with Σ J_kᵀ J_k.
-    fn boundary_terms(
-        &self,
-        round: &Round<'_>,
-        below: usize,
-    ) -> BTreeMap<Key, (DVector<f64>, DMatrix<f64>)> {
-        let mut out: BTreeMap<Key, (DVector<f64>, DMatrix<f64>)> = BTreeMap::new();
+    /// Per boundary slot (index into `touched` minus the region's length): Σ J_kᵀ r over the
+    /// region's factors with index below `below`, and Σ J_kᵀ J_k.
+    fn boundary_terms(&self, round: &Round, below: usize) -> Vec<(DVector<f64>, DMatrix<f64>)> {
+        let nr = round.region.len();
+        let mut out: Vec<(DVector<f64>, DMatrix<f64>)> = round.touched[nr..]
+            .iter()
+            .map(|&v| {
+                let d = self.vars[v as usize].theta.dim();
+                (DVector::zeros(d), DMatrix::zeros(d, d))
+            })
+            .collect();
         for (pos, &i) in round.fidx.iter().enumerate() {
             if i >= below {
                 continue;
@@ -425,14 +530,12 @@ impl LocalEngine {
                 .as_ref()
                 .expect("region factors are linearised");
             let r = &round.restricted[pos].b;
-            for (k, j) in c.linear.keys.iter().zip(&c.linear.jacobians) {
-                if round.region.contains(k) {
+            for (&slot, j) in round.slots[pos].iter().zip(&c.linear.jacobians) {
+                let slot = slot as usize;
+                if slot < nr {
                     continue;
                 }
-                let d = j.ncols();
-                let e = out
-                    .entry(*k)
-                    .or_insert_with(|| (DVector::zeros(d), DMatrix::zeros(d, d)));
+                let e = &mut out[slot - nr];
                 e.0.gemv_tr(1.0, j, r, 1.0);
                 e.1.gemm_tr(1.0, j, j, 1.0);
             }
@@ -440,18 +543,102 @@ impl LocalEngine {
         out
     }
 
-    fn offsets(
-        &self,
-        keys: impl IntoIterator<Item = Key>,
+    fn offset_of(&self, v: u32, values: &Values) -> Result<DVector<f64>, EstimationError> {
+        let var = &self.vars[v as usize];
+        let x = values
+            .variable(var.key)
+            .ok_or(EstimationError::MissingKey(var.key))?;
+        var.theta
+            .local(x)
+            .ok_or(EstimationError::MissingKey(var.key))
+    }
+
+    /// The working set of a round over `region` (marked with `region_epoch`).
+    fn round(
+        &mut self,
+        factors: &[Box<dyn Factor>],
         values: &Values,
-    ) -> Result<BTreeMap<Key, DVector<f64>>, EstimationError> {
-        keys.into_iter()
-            .map(|k| {
-                let x = values.variable(k).ok_or(EstimationError::MissingKey(k))?;
-                let t = self.theta.get(&k).ok_or(EstimationError::MissingKey(k))?;
-                Ok((k, t.local(x).ok_or(EstimationError::MissingKey(k))?))
+        region: &[u32],
+        region_epoch: u32,
+        undo: &mut Undo,
+    ) -> Result<Round, EstimationError> {
+        let fepoch = self.next_epoch();
+        let mut fidx = Vec::new();
+        for &v in region {
+            for &f in &self.vars[v as usize].factors {
+                if self.factor_mark[f as usize] != fepoch {
+                    self.factor_mark[f as usize] = fepoch;
+                    fidx.push(f as usize);
+                }
+            }
+        }
+        fidx.sort_unstable();
+        let missing: Vec<usize> = fidx
+            .iter()
+            .copied()
+            .filter(|&i| self.cache[i].is_none())
+            .collect();
+        self.linearize(factors, &missing, undo)?;
+        // Touched variables: the region first (slots 0..), then the boundary in first-seen order.
+        let mut touched: Vec<u32> = region.to_vec();
+        for (s, &v) in region.iter().enumerate() {
+            self.var_slot[v as usize] = s as u32;
+        }
+        let bepoch = self.next_epoch();
+        for &i in &fidx {
+            for &v in &self.factor_vars[i] {
+                let vu = v as usize;
+                if self.var_mark[vu] != region_epoch && self.var_mark[vu] != bepoch {
+                    self.var_mark[vu] = bepoch;
+                    self.var_slot[vu] = touched.len() as u32;
+                    touched.push(v);
+                }
+            }
+        }
+        let offset = touched
+            .iter()
+            .map(|&v| self.offset_of(v, values))
+            .collect::<Result<Vec<_>, _>>()?;
+        let slots: Vec<Vec<u32>> = fidx
+            .iter()
+            .map(|&i| {
+                self.factor_vars[i]
+                    .iter()
+                    .map(|&v| self.var_slot[v as usize])
+                    .collect()
             })
-            .collect()
+            .collect();
+        let mut restricted = Vec::with_capacity(fidx.len());
+        for (pos, &i) in fidx.iter().enumerate() {
+            let c = self.cache[i].as_ref().expect("linearised above");
+            let mut keys = Vec::with_capacity(slots[pos].len());
+            let mut jacobians = Vec::with_capacity(slots[pos].len());
+            for ((&slot, k), j) in slots[pos]
+                .iter()
+                .zip(&c.linear.keys)
+                .zip(&c.linear.jacobians)
+            {
+                if (slot as usize) < region.len() {
+                    keys.push(*k);
+                    jacobians.push(j.clone());
+                }
+            }
+            restricted.push(LinearFactor {
+                keys,
+                b: c.linear.b.clone(),
+                jacobians,
+            });
+        }
+        let n = fidx.len();
+        Ok(Round {
+            region: region.to_vec(),
+            fidx,
+            touched,
+            offset,
+            slots,
+            restricted,
+            chi2: vec![0.0; n],
+        })
     }
 
     /// Gauss-Newton on `region` with every other variable fixed, then the boundary's pending
@@ -465,52 +652,19 @@ impl LocalEngine {
         params: &SmootherParams,
         factors: &[Box<dyn Factor>],
         values: &mut Values,
-        region: &BTreeSet<Key>,
+        region: &[u32],
+        region_epoch: u32,
         fresh_from: usize,
         tolerance: f64,
         undo: &mut Undo,
     ) -> Result<RoundReport, EstimationError> {
-        let fidx = self.factors_of(region);
+        let mut round = self.round(factors, values, region, region_epoch, undo)?;
         let mut report = RoundReport {
             iterations: 0,
             relinearized: 0,
             chi2_delta: 0.0,
         };
-        let missing: Vec<usize> = fidx
-            .iter()
-            .copied()
-            .filter(|&i| self.cache[i].is_none())
-            .collect();
-        self.linearize(factors, &missing, undo)?;
-        report.relinearized += missing.len();
-        let mut touched = BTreeSet::new();
-        for &i in &fidx {
-            touched.extend(factors[i].keys().iter().copied());
-        }
-        let mut round = Round {
-            offset: self.offsets(touched, values)?,
-            region,
-            restricted: Vec::with_capacity(fidx.len()),
-            chi2: vec![0.0; fidx.len()],
-            fidx,
-        };
-        for &i in &round.fidx {
-            let c = self.cache[i].as_ref().expect("linearised above");
-            let mut keys = Vec::with_capacity(c.linear.keys.len());
-            let mut jacobians = Vec::with_capacity(c.linear.keys.len());
-            for (k, j) in c.linear.keys.iter().zip(&c.linear.jacobians) {
-                if region.contains(k) {
-                    keys.push(*k);
-                    jacobians.push(j.clone());
-                }
-            }
-            round.restricted.push(LinearFactor {
-                keys,
-                b: c.linear.b.clone(),
-                jacobians,
-            });
-        }
-        self.update_model(factors, &mut round);
+        self.update_model(&mut round);
         // chi2 at the start: the stored values for existing factors, the model at x (not at θ:
         // the two differ to first order in x ⊖ θ) for new ones.
         let chi2_start: f64 = round
@@ -525,12 +679,24 @@ impl LocalEngine {
         let mut system = LinearSystem::new(&key_lists, values, OrderingMethod::BlockAmd, &[])?;
         let layout = system.pattern.layout().clone();
         // A region variable no factor constrains makes the system singular at that variable.
-        if let Some(&k) = region.iter().find(|k| layout.block_of(**k).is_none()) {
-            return Err(EstimationError::NotPositiveDefinite { near: Some(k) });
+        if let Some(&v) = region
+            .iter()
+            .find(|&&v| layout.block_of(self.vars[v as usize].key).is_none())
+        {
+            return Err(EstimationError::NotPositiveDefinite {
+                near: Some(self.vars[v as usize].key),
+            });
         }
-        for &k in region {
-            if let Some(v) = values.variable(k) {
-                undo.values.entry(k).or_insert_with(|| v.clone());
+        // Region slot of each layout block.
+        let block_slot: Vec<usize> = layout
+            .keys()
+            .iter()
+            .map(|k| self.var_slot[self.index[k] as usize] as usize)
+            .collect();
+        for &v in region {
+            let k = self.vars[v as usize].key;
+            if let Some(x) = values.variable(k) {
+                undo.values.entry(k).or_insert_with(|| x.clone());
             }
         }
         let mut chi2: f64 = round.chi2.iter().sum();
@@ -569,19 +735,15 @@ impl LocalEngine {
             let mut scale = 1.0;
             let mut accepted = None;
             for _ in 0..8 {
-                for (b, v) in saved.iter().enumerate() {
-                    let k = layout.keys()[b];
+                for (b, x0) in saved.iter().enumerate() {
                     let o = layout.offset(b);
                     let s: Vec<f64> = step[o..o + layout.block_dim(b)]
                         .iter()
                         .map(|x| x * scale)
                         .collect();
-                    let x = v.retract(&s);
-                    let t = self.theta.get(&k).ok_or(EstimationError::MissingKey(k))?;
-                    round
-                        .offset
-                        .insert(k, t.local(&x).ok_or(EstimationError::MissingKey(k))?);
-                    values.insert_variable(k, x);
+                    values.insert_variable(layout.keys()[b], x0.retract(&s));
+                    let slot = block_slot[b];
+                    round.offset[slot] = self.offset_of(round.touched[slot], values)?;
                 }
                 let relinearized = self.relinearize_moved(
                     factors,
@@ -591,7 +753,7 @@ impl LocalEngine {
                     undo,
                 )?;
                 report.relinearized += relinearized;
-                self.update_model(factors, &mut round);
+                self.update_model(&mut round);
                 let c: f64 = round.chi2.iter().sum();
                 if c <= chi2 * (1.0 + 1e-12) || max_step * scale < params.step_tolerance {
                     accepted = Some((c, relinearized));
@@ -600,15 +762,12 @@ impl LocalEngine {
                 scale *= 0.5;
             }
             let Some((c, relinearized)) = accepted else {
-                for (b, v) in saved.into_iter().enumerate() {
-                    let k = layout.keys()[b];
-                    let t = self.theta.get(&k).ok_or(EstimationError::MissingKey(k))?;
-                    round
-                        .offset
-                        .insert(k, t.local(&v).ok_or(EstimationError::MissingKey(k))?);
-                    values.insert_variable(k, v);
+                for (b, x0) in saved.into_iter().enumerate() {
+                    values.insert_variable(layout.keys()[b], x0);
+                    let slot = block_slot[b];
+                    round.offset[slot] = self.offset_of(round.touched[slot], values)?;
                 }
-                self.update_model(factors, &mut round);
+                self.update_model(&mut round);
                 break;
             };
             let decrease = chi2 - c;
@@ -622,7 +781,7 @@ impl LocalEngine {
         // Exact at the end of the round: relinearise whatever moved more than a hair.
         report.relinearized +=
             self.relinearize_moved(factors, values, &mut round, EXACT_THRESHOLD, undo)?;
-        self.update_model(factors, &mut round);
+        self.update_model(&mut round);
         for (pos, &i) in round.fidx.iter().enumerate() {
             undo.cache
                 .entry(i)
@@ -632,38 +791,48 @@ impl LocalEngine {
         report.chi2_delta = round.chi2.iter().sum::<f64>() - chi2_start;
 
         // Region variables are at their optimum given the outside: nothing pending on them.
-        // Their diagonal blocks are complete (every factor of a region key is a region factor).
-        let mut diag: BTreeMap<Key, DMatrix<f64>> = BTreeMap::new();
-        for f in &round.restricted {
-            for (k, j) in f.keys.iter().zip(&f.jacobians) {
-                let d = j.ncols();
-                diag.entry(*k)
-                    .or_insert_with(|| DMatrix::zeros(d, d))
-                    .gemm_tr(1.0, j, j, 1.0);
+        // Their diagonal blocks are complete (every factor of a region variable is a region
+        // factor).
+        let nr = region.len();
+        let mut diag: Vec<Option<DMatrix<f64>>> = vec![None; nr];
+        for (pos, &i) in round.fidx.iter().enumerate() {
+            let c = self.cache[i]
+                .as_ref()
+                .expect("region factors are linearised");
+            for (&slot, j) in round.slots[pos].iter().zip(&c.linear.jacobians) {
+                let slot = slot as usize;
+                if slot < nr {
+                    let d = j.ncols();
+                    diag[slot]
+                        .get_or_insert_with(|| DMatrix::zeros(d, d))
+                        .gemm_tr(1.0, j, j, 1.0);
+                }
             }
         }
-        for (k, h) in diag {
-            if self.pending.contains_key(&k) {
-                self.set_pending(undo, k, None);
+        for (s, h) in diag.into_iter().enumerate() {
+            let v = region[s];
+            self.save_var(undo, v);
+            if self.vars[v as usize].pending.is_some() {
+                self.set_pending(undo, v, None);
             }
-            let old = self.hessian_diagonal.insert(k, h);
-            undo.hessian_diagonal.entry(k).or_insert(old);
+            self.vars[v as usize].hessian_diagonal = h;
         }
         // Boundary: gradient = what was pending + (last − first) contributions of region factors.
         let last = self.boundary_terms(&round, usize::MAX);
-        for (k, (g_last, h_partial)) in last {
-            let mut g = self
+        for (b, (g_last, h_partial)) in last.into_iter().enumerate() {
+            let v = round.touched[nr + b];
+            let var = &self.vars[v as usize];
+            let had = var.pending.is_some();
+            let mut g = var
                 .pending
-                .get(&k)
+                .as_ref()
                 .map(|p| p.g.clone())
                 .unwrap_or_else(|| DVector::zeros(g_last.len()));
             g += &g_last;
-            if let Some((g_first, _)) = first.get(&k) {
-                g -= g_first;
-            }
-            let d = self
+            g -= &first[b].0;
+            let d = var
                 .hessian_diagonal
-                .get(&k)
+                .as_ref()
                 .filter(|h| h.nrows() == g.len())
                 .unwrap_or(&h_partial);
             let decrease = match d.clone().cholesky() {
@@ -671,8 +840,8 @@ impl LocalEngine {
                 None => f64::INFINITY,
             };
             let value = (decrease > FORGET * tolerance).then_some(Pending { g, decrease });
-            if value.is_some() || self.pending.contains_key(&k) {
-                self.set_pending(undo, k, value);
+            if value.is_some() || had {
+                self.set_pending(undo, v, value);
             }
         }
         Ok(report)

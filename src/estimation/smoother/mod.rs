@@ -217,7 +217,8 @@ impl Smoother {
         for f in &self.factors[n_old..] {
             chi2_before += f.chi2(&self.values)?;
         }
-        self.local.add_factors(&self.factors, n_old);
+        self.local
+            .add_factors(&self.factors, n_old, new_keys, &self.values)?;
         let mut undo = local::Undo::default();
         match self.local.optimize(
             &self.params,
