@@ -9,8 +9,8 @@
 //! everything outside held fixed. Only factors touching `R` change, so the gradient of a
 //! boundary variable moves by the change of those factors' `J_kᵀ r` over the round; no extra
 //! linearisation is needed to know it. While the pending decreases sum to more than
-//! `decrease_tolerance · chi2`, the largest join `R` (with rings of neighbours, twice as many
-//! each round) and the solve goes on from where it stopped. A routine step stays local; a loop
+//! `decrease_tolerance · chi2`, the largest join `R` (with rings of neighbours, four times as
+//! many each round) and the solve goes on from where it stopped. A routine step stays local; a loop
 //! closure grows `R` over the loop in a few rounds.
 //!
 //! **Linearisation.** Every variable has a linearisation point `θ` and every factor a cached
@@ -81,6 +81,14 @@ struct Var {
 /// `bench smoother`, which reports the distance from the batch optimum).
 const FORGET: f64 = 1e-3;
 
+/// When a region grows, the largest pending variables join it until what stays out is this
+/// fraction of the tolerance (so the next round is likely the last).
+const GROW_KEEP: f64 = 0.25;
+
+/// Each growth multiplies the rings of neighbours added around the joining variables by this
+/// (a loop closure reaches round the loop in two or three rounds instead of five or six).
+const GROW_HOPS: usize = 4;
+
 /// Linearise in parallel above this many factors (below it the pool costs more than it saves).
 const PARALLEL_FACTORS: usize = 64;
 
@@ -102,6 +110,9 @@ pub(crate) struct LocalEngine {
     chi2_now: Vec<f64>,
     /// Variables with a pending gradient.
     pending: BTreeSet<u32>,
+    /// Every variable at its linearisation point (the `theta` of `vars`, as one container the
+    /// factors can be linearised against).
+    theta_values: Values,
     /// Scratch: per variable, the epoch it was last marked in (regions, boundaries).
     var_mark: Vec<u32>,
     /// Scratch: per variable, its position in the current round's touched list.
@@ -196,6 +207,7 @@ impl LocalEngine {
             .clone();
         let v = self.vars.len() as u32;
         self.index.insert(key, v);
+        self.theta_values.insert_variable(key, theta.clone());
         self.vars.push(Var {
             key,
             factors: Vec::new(),
@@ -220,6 +232,7 @@ impl LocalEngine {
         }
         for v in &self.vars[first_removed..] {
             self.index.remove(&v.key);
+            self.theta_values.remove(v.key);
         }
         self.pending.retain(|&v| (v as usize) < first_removed);
         self.vars.truncate(first_removed);
@@ -240,6 +253,7 @@ impl LocalEngine {
     pub(crate) fn restore(&mut self, undo: Undo) {
         for (v, (theta, pending, h)) in undo.vars {
             if let Some(var) = self.vars.get_mut(v as usize) {
+                self.theta_values.insert_variable(var.key, theta.clone());
                 var.theta = theta;
                 var.hessian_diagonal = h;
                 if pending.is_some() {
@@ -387,13 +401,13 @@ impl LocalEngine {
             let mut left = total;
             let mut violators = Vec::new();
             for (d, v) in by_size {
-                if left <= 0.5 * tolerance {
+                if left <= GROW_KEEP * tolerance {
                     break;
                 }
                 violators.push(v);
                 left -= d;
             }
-            hops = (hops * 2).max(1);
+            hops = (hops * GROW_HOPS).max(1);
             // Region marks stay valid across rounds (same epoch), so growth only adds.
             self.expand(&violators, hops, region_epoch, &mut region);
         }
@@ -406,16 +420,9 @@ impl LocalEngine {
         which: &[usize],
         undo: &mut Undo,
     ) -> Result<(), EstimationError> {
-        let vars = &self.vars;
-        let factor_vars = &self.factor_vars;
+        let at = &self.theta_values;
         let one = |&i: &usize| -> Result<Cached, EstimationError> {
-            // The factor's keys at their linearisation points, as a small Values.
-            let mut at = Values::new();
-            for &v in &factor_vars[i] {
-                let var = &vars[v as usize];
-                at.insert_variable(var.key, var.theta.clone());
-            }
-            let (linear, chi2) = factors[i].linearize_with_chi2(&at)?;
+            let (linear, chi2) = factors[i].linearize_with_chi2(at)?;
             Ok(Cached { linear, chi2 })
         };
         let fresh: Vec<Cached> = if which.len() > PARALLEL_FACTORS {
@@ -450,10 +457,12 @@ impl LocalEngine {
             let v = round.region[s];
             self.save_var(undo, v);
             let key = self.vars[v as usize].key;
-            self.vars[v as usize].theta = values
+            let x = values
                 .variable(key)
                 .ok_or(EstimationError::MissingKey(key))?
                 .clone();
+            self.theta_values.insert_variable(key, x.clone());
+            self.vars[v as usize].theta = x;
             round.offset[s].fill(0.0);
             for &f in &self.vars[v as usize].factors {
                 if self.factor_mark[f as usize] != epoch {
