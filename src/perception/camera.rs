@@ -165,6 +165,21 @@ impl Camera {
         }
     }
 
+    /// [`Self::frame`] with the mount's rotation and translation given (computed once for many
+    /// poses); the same numbers.
+    pub fn frame_with(
+        pose: &UavPose,
+        r_body_cam: &Rotation3<f64>,
+        t_body_cam: &Vector3<f64>,
+    ) -> CameraFrame {
+        let r_wb = pose.r_world_body();
+        let r_wc = (r_wb * r_body_cam).into_inner();
+        CameraFrame {
+            r_cam_world: r_wc.transpose(),
+            t_world_cam: pose.p_world + r_wb * t_body_cam,
+        }
+    }
+
     /// The landmark at `l_world` in the camera frame at `pose`.
     pub fn point_in_camera(&self, pose: &UavPose, l_world: &Vector3<f64>) -> Vector3<f64> {
         let (r_wc, t_wc) = self.world_from_camera(pose);
@@ -267,6 +282,23 @@ mod tests {
             &Vector3::new(10.0 * 0.3f64.cos(), 0.0, -10.0 * 0.3f64.sin()),
         );
         assert!((q - Vector3::new(10.0, 0.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn frame_with_a_given_mount_is_the_same_frame() {
+        let cam = Camera {
+            mount: CameraMount {
+                t_body_cam_m: [0.2, -0.1, 0.05],
+                yaw_rad: 0.3,
+                tilt_down_rad: 0.2,
+            },
+            ..Default::default()
+        };
+        let mut pose = UavPose::new(Vector3::new(3.0, -2.0, 10.0), 1.1);
+        pose.roll_rad = 0.04;
+        pose.pitch_rad = -0.02;
+        let given = Camera::frame_with(&pose, &cam.mount.r_body_cam(), &cam.mount.t_body_cam());
+        assert_eq!(given, cam.frame(&pose));
     }
 
     #[test]

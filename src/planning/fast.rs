@@ -106,6 +106,9 @@ impl State {
 
     /// Removes the variables `gone` (rows and columns): their marginalisation.
     fn drop_vars(&mut self, gone: impl Fn(Var) -> bool) {
+        if !self.vars.iter().any(|v| gone(*v)) {
+            return;
+        }
         let keep: Vec<usize> = (0..4)
             .chain(
                 self.vars
@@ -370,37 +373,56 @@ fn update<const FMA: bool>(
     sm.resize(rows * rows, 0.0);
     for (c, &(v, oi)) in batch.iter().enumerate() {
         let o = &step.observations[oi];
-        for a in 0..3 {
-            let r1 = 3 * c + a;
-            for r2 in 0..=r1 {
-                let wr = &w[r2 * s..r2 * s + n];
-                let mut acc = if r1 == r2 { 1.0 } else { 0.0 };
-                for k in 0..4 {
-                    acc = fmadd::<FMA>(o.h_pose[(a, k)], wr[k], acc);
+        let h: [[f64; 7]; 3] = std::array::from_fn(|a| {
+            [
+                o.h_pose[(a, 0)],
+                o.h_pose[(a, 1)],
+                o.h_pose[(a, 2)],
+                o.h_pose[(a, 3)],
+                o.h_l[(a, 0)],
+                o.h_l[(a, 1)],
+                o.h_l[(a, 2)],
+            ]
+        });
+        for r2 in 0..3 * c + 3 {
+            // W[r2] at this observation's seven positions.
+            let wr = &w[r2 * s..r2 * s + s];
+            let x: [f64; 7] = [wr[0], wr[1], wr[2], wr[3], wr[v], wr[v + 1], wr[v + 2]];
+            for a in 0..3 {
+                let r1 = 3 * c + a;
+                if r2 > r1 {
+                    continue;
                 }
-                for k in 0..3 {
-                    acc = fmadd::<FMA>(o.h_l[(a, k)], wr[v + k], acc);
+                let mut acc = if r1 == r2 { 1.0 } else { 0.0 };
+                for k in 0..7 {
+                    acc = fmadd::<FMA>(h[a][k], x[k], acc);
                 }
                 sm[r1 * rows + r2] = acc;
             }
         }
     }
+    // Cholesky, column by column (rows ≤ 3·GROUP, so the factor is small and dense).
     for j in 0..rows {
-        let mut d = sm[j * rows + j];
+        let lj = &mut sm[j * rows..j * rows + rows];
+        let mut d = lj[j];
         for k in 0..j {
-            d -= sm[j * rows + k] * sm[j * rows + k];
+            d -= lj[k] * lj[k];
         }
         if d.is_nan() || d <= 0.0 {
             return None;
         }
         let d = d.sqrt();
-        sm[j * rows + j] = d;
-        for i in j + 1..rows {
-            let mut v = sm[i * rows + j];
-            for k in 0..j {
-                v -= sm[i * rows + k] * sm[j * rows + k];
+        lj[j] = d;
+        // Column j of the rows below, from row j (whose entries left of j are final).
+        let inv = 1.0 / d;
+        let (upper, lower) = sm.split_at_mut((j + 1) * rows);
+        let lj = &upper[j * rows..j * rows + j];
+        for li in lower.chunks_exact_mut(rows) {
+            let mut v = li[j];
+            for (a, b) in li[..j].iter().zip(lj) {
+                v -= a * b;
             }
-            sm[i * rows + j] = v / d;
+            li[j] = v * inv;
         }
     }
     // Y = L⁻¹ W, row by row (forward substitution over the rows of W), chunk by chunk.
@@ -479,7 +501,9 @@ fn update<const FMA: bool>(
 mod avx2 {
     use std::arch::x86_64::*;
 
-    /// Rows `r0..r0+3` of `w`: `w[r0+a][j] = Σ_k h[a][k]·p[src[k]][j]` for j < n (rounded up to 4).
+    /// Rows `r0..r0+3` of `w`: `w[r0+a][j] = Σ_k h[a][k]·p[src[k]][j]` for j < n (rounded up to
+    /// 8), eight columns at a time with the pose and landmark halves of the sum accumulated apart
+    /// (twelve independent chains keep both FMA ports busy).
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gather(
         p: &[f64],
@@ -494,28 +518,43 @@ mod avx2 {
         debug_assert!(src.iter().all(|&k| (k + 1) * s <= p.len()));
         let pp = p.as_ptr();
         let wp = w.as_mut_ptr();
-        let hv: [[__m256d; 7]; 3] =
-            std::array::from_fn(|a| std::array::from_fn(|k| _mm256_set1_pd(h[a][k])));
         let mut j = 0;
         while j < n {
-            let mut acc = [_mm256_setzero_pd(); 3];
-            for k in 0..7 {
-                // SAFETY: src[k] < s rows and j + 4 <= s columns (debug-asserted above).
-                let x = unsafe { _mm256_loadu_pd(pp.add(src[k] * s + j)) };
+            // SAFETY: src[k] < s rows and j + 8 <= s columns (debug-asserted above); rows
+            // r0..r0+3 of w exist.
+            unsafe {
+                let mut lo = [[_mm256_setzero_pd(); 2]; 3];
+                let mut hi = [[_mm256_setzero_pd(); 2]; 3];
+                for k in 0..4 {
+                    let x0 = _mm256_loadu_pd(pp.add(src[k] * s + j));
+                    let x1 = _mm256_loadu_pd(pp.add(src[k] * s + j + 4));
+                    for a in 0..3 {
+                        let c = _mm256_broadcast_sd(&h[a][k]);
+                        lo[a][0] = _mm256_fmadd_pd(c, x0, lo[a][0]);
+                        lo[a][1] = _mm256_fmadd_pd(c, x1, lo[a][1]);
+                    }
+                }
+                for k in 4..7 {
+                    let x0 = _mm256_loadu_pd(pp.add(src[k] * s + j));
+                    let x1 = _mm256_loadu_pd(pp.add(src[k] * s + j + 4));
+                    for a in 0..3 {
+                        let c = _mm256_broadcast_sd(&h[a][k]);
+                        hi[a][0] = _mm256_fmadd_pd(c, x0, hi[a][0]);
+                        hi[a][1] = _mm256_fmadd_pd(c, x1, hi[a][1]);
+                    }
+                }
                 for a in 0..3 {
-                    acc[a] = _mm256_fmadd_pd(hv[a][k], x, acc[a]);
+                    let row = wp.add((r0 + a) * s + j);
+                    _mm256_storeu_pd(row, _mm256_add_pd(lo[a][0], hi[a][0]));
+                    _mm256_storeu_pd(row.add(4), _mm256_add_pd(lo[a][1], hi[a][1]));
                 }
             }
-            for a in 0..3 {
-                // SAFETY: row r0 + a < w.len() / s.
-                unsafe { _mm256_storeu_pd(wp.add((r0 + a) * s + j), acc[a]) };
-            }
-            j += 4;
+            j += 8;
         }
     }
 
     /// `Y = L⁻¹ W` in place on the first `rows` rows of `w`, with the lower Cholesky factor `l`
-    /// (`rows × rows`, row-major).
+    /// (`rows × rows`, row-major), sixteen columns at a time (or eight where fewer remain).
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn forward_substitute(
         w: &mut [f64],
@@ -530,22 +569,41 @@ mod avx2 {
         let wp = w.as_mut_ptr();
         let mut j = 0;
         while j < n {
+            let wide = j + 16 <= s && j + 8 < n;
             for b in 0..rows {
-                // SAFETY: rows b, c < rows and columns j..j+8 <= s.
+                // SAFETY: rows b, c < rows and columns j..j+16 <= s (or j..j+8 when not wide).
                 unsafe {
-                    let mut a0 = _mm256_loadu_pd(wp.add(b * s + j));
-                    let mut a1 = _mm256_loadu_pd(wp.add(b * s + j + 4));
+                    let rb = wp.add(b * s + j);
+                    let mut a = [
+                        _mm256_loadu_pd(rb),
+                        _mm256_loadu_pd(rb.add(4)),
+                        _mm256_setzero_pd(),
+                        _mm256_setzero_pd(),
+                    ];
+                    if wide {
+                        a[2] = _mm256_loadu_pd(rb.add(8));
+                        a[3] = _mm256_loadu_pd(rb.add(12));
+                    }
                     for c in 0..b {
                         let f = _mm256_set1_pd(*l.get_unchecked(b * rows + c));
-                        a0 = _mm256_fnmadd_pd(f, _mm256_loadu_pd(wp.add(c * s + j)), a0);
-                        a1 = _mm256_fnmadd_pd(f, _mm256_loadu_pd(wp.add(c * s + j + 4)), a1);
+                        let rc = wp.add(c * s + j);
+                        a[0] = _mm256_fnmadd_pd(f, _mm256_loadu_pd(rc), a[0]);
+                        a[1] = _mm256_fnmadd_pd(f, _mm256_loadu_pd(rc.add(4)), a[1]);
+                        if wide {
+                            a[2] = _mm256_fnmadd_pd(f, _mm256_loadu_pd(rc.add(8)), a[2]);
+                            a[3] = _mm256_fnmadd_pd(f, _mm256_loadu_pd(rc.add(12)), a[3]);
+                        }
                     }
                     let inv = _mm256_set1_pd(1.0 / *l.get_unchecked(b * rows + b));
-                    _mm256_storeu_pd(wp.add(b * s + j), _mm256_mul_pd(a0, inv));
-                    _mm256_storeu_pd(wp.add(b * s + j + 4), _mm256_mul_pd(a1, inv));
+                    _mm256_storeu_pd(rb, _mm256_mul_pd(a[0], inv));
+                    _mm256_storeu_pd(rb.add(4), _mm256_mul_pd(a[1], inv));
+                    if wide {
+                        _mm256_storeu_pd(rb.add(8), _mm256_mul_pd(a[2], inv));
+                        _mm256_storeu_pd(rb.add(12), _mm256_mul_pd(a[3], inv));
+                    }
                 }
             }
-            j += 8;
+            j += if wide { 16 } else { 8 };
         }
     }
 

@@ -190,20 +190,54 @@ impl Planner {
         for &j in reaches.iter().flatten() {
             wanted[j] = true;
         }
+        // One joint-marginal recovery for every old variable a candidate could involve: the
+        // landmarks in some candidate's reach that can be re-identified at all (in the viewpoint
+        // modes, only those with a preserved LOS: without one, p = 0 and the plan's own LOS
+        // only follow a re-identification). Known before any γ pass, so that each candidate's
+        // γ pass and evaluation run back to back, its predicted factors never leaving the cache.
+        let ideal = params.reid.mode == IdentificationMode::Ideal;
+        let union: Vec<Key> = map
+            .iter()
+            .zip(&wanted)
+            .filter(|(lm, w)| **w && (ideal || !belief.preserved.poses(lm.key).is_empty()))
+            .map(|(lm, _)| lm.key)
+            .collect();
+        let mut involved = vec![belief.current_pose];
+        involved.extend_from_slice(&union);
+        let offset: BTreeMap<Key, usize> = union
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| (k, 4 + 3 * i))
+            .collect();
         let directions = Directions::for_params(&params.reid).is_some();
-        map.par_iter_mut()
-            .zip(wanted.par_iter())
-            .filter(|(_, w)| **w)
-            .try_for_each(|(lm, _)| {
-                if directions {
-                    lm.directions = belief
-                        .preserved
-                        .preserved_directions(lm.key, belief.estimate)?;
-                } else {
-                    lm.preserved = belief.preserved.preserved(lm.key, belief.estimate)?;
-                }
-                Ok::<(), crate::estimation::EstimationError>(())
-            })?;
+        // The marginal recovery and the preserved LOS do not depend on each other: side by side.
+        let (backend, preserved) = rayon::join(
+            || match numerics {
+                Numerics::Fast => belief
+                    .marginals
+                    .joint_covariance(&involved)
+                    .map(Backend::Fast),
+                Numerics::Naive(info) => Ok(Backend::Naive(info)),
+            },
+            || {
+                map.par_iter_mut()
+                    .zip(wanted.par_iter())
+                    .filter(|(_, w)| **w)
+                    .try_for_each(|(lm, _)| {
+                        if directions {
+                            lm.directions = belief
+                                .preserved
+                                .preserved_directions(lm.key, belief.estimate)?;
+                        } else {
+                            lm.preserved = belief.preserved.preserved(lm.key, belief.estimate)?;
+                        }
+                        Ok::<(), crate::estimation::EstimationError>(())
+                    })
+            },
+        );
+        let backend = backend?;
+        preserved?;
+
         let soft = params.reid.mode == IdentificationMode::ViewpointSoft;
         let draws = soft.then(|| {
             let steps = expanded.iter().map(Vec::len).max().unwrap_or(1).max(1);
@@ -220,13 +254,15 @@ impl Planner {
             }
         });
 
-        // γ pass per candidate (geometry only), in parallel.
-        let works: Vec<Work> = expanded
+        // Per candidate, in parallel: the γ pass (geometry only), then its evaluation.
+        let reports: Vec<CandidateReport> = expanded
             .into_par_iter()
             .zip(reaches.into_par_iter())
-            .map(|(poses, reach)| {
+            .enumerate()
+            .map(|(index, (poses, reach))| {
+                let name = &candidates[index].name;
                 let nominal = predict(&start, &poses, &map, &reach, params, &mut MostLikely);
-                let outcomes = match &draws {
+                let sampled = match &draws {
                     None => Vec::new(),
                     Some(d) => {
                         enumerate(&start, &poses, &map, &reach, params).unwrap_or_else(|| {
@@ -249,44 +285,11 @@ impl Planner {
                         })
                     }
                 };
-                Work {
+                let w = Work {
                     poses,
                     nominal,
-                    outcomes,
-                }
-            })
-            .collect();
-
-        // One joint-marginal recovery for the union of involved old variables.
-        let mut union: Vec<Key> = works
-            .iter()
-            .flat_map(|w| {
-                w.outcomes
-                    .iter()
-                    .map(|o| &o.1)
-                    .chain(std::iter::once(&w.nominal))
-            })
-            .flat_map(|p| p.old.iter().copied())
-            .collect();
-        union.sort();
-        union.dedup();
-        let mut involved = vec![belief.current_pose];
-        involved.extend_from_slice(&union);
-        let offset: BTreeMap<Key, usize> = union
-            .iter()
-            .enumerate()
-            .map(|(i, &k)| (k, 4 + 3 * i))
-            .collect();
-        let backend = match numerics {
-            Numerics::Fast => Backend::Fast(belief.marginals.joint_covariance(&involved)?),
-            Numerics::Naive(info) => Backend::Naive(info),
-        };
-
-        let reports: Vec<CandidateReport> = works
-            .into_par_iter()
-            .enumerate()
-            .map(|(index, w)| {
-                let name = &candidates[index].name;
+                    outcomes: sampled,
+                };
                 let outcomes: Vec<(f64, &Prediction)> = if w.outcomes.is_empty() {
                     vec![(1.0, &w.nominal)]
                 } else {

@@ -70,6 +70,76 @@ impl ObservationModel {
         let pred = predict_range_azimuth_elevation(x, l, &self.extrinsic).ok()?;
         Some((self.whiten * pred.h_pose, self.whiten * pred.h_landmark))
     }
+
+    /// The model at one pose, for many landmarks.
+    fn at(&self, x: &UavPose) -> ObservationAtPose<'_> {
+        // As `predict_range_azimuth_elevation` computes them, once per pose instead of per
+        // landmark (its trigonometry and the unused angles were most of its cost).
+        let r_tilt = x.r_heading_body();
+        let (s, c) = x.yaw_rad.sin_cos();
+        let rzt = Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0);
+        let r_cam_heading: Matrix3<f64> =
+            self.extrinsic.r_body_cam.matrix().transpose() * r_tilt.matrix().transpose();
+        ObservationAtPose {
+            model: self,
+            p_world: x.p_world,
+            rzt,
+            r_cam_heading,
+            t_cam: self.extrinsic.r_body_cam.matrix().transpose() * self.extrinsic.t_body_cam,
+            m: r_cam_heading * rzt,
+        }
+    }
+}
+
+/// [`ObservationModel`] at one pose: the same Jacobians as `predict_range_azimuth_elevation`,
+/// operation for operation.
+struct ObservationAtPose<'a> {
+    model: &'a ObservationModel,
+    p_world: Vector3<f64>,
+    rzt: Matrix3<f64>,
+    r_cam_heading: Matrix3<f64>,
+    t_cam: Vector3<f64>,
+    m: Matrix3<f64>,
+}
+
+/// The estimation layer's threshold below which the range or the horizontal range is degenerate.
+const DEGENERATE_M: f64 = 1e-9;
+
+impl ObservationAtPose<'_> {
+    fn jacobians(&self, l_world: &Vector3<f64>) -> Option<(M34, Matrix3<f64>)> {
+        let u = self.rzt * (l_world - self.p_world);
+        let p_cam = self.r_cam_heading * u - self.t_cam;
+        let (x, y, z) = (p_cam.x, p_cam.y, p_cam.z);
+        let rho2 = x * x + y * y;
+        let rho = rho2.sqrt();
+        let r2 = rho2 + z * z;
+        let r = r2.sqrt();
+        if r <= DEGENERATE_M || rho <= DEGENERATE_M {
+            return None;
+        }
+        let dz_dpcam = Matrix3::new(
+            x / r,
+            y / r,
+            z / r,
+            -y / rho2,
+            x / rho2,
+            0.0,
+            -x * z / (rho * r2),
+            -y * z / (rho * r2),
+            rho / r2,
+        );
+        let h_landmark = dz_dpcam * self.m;
+        let mut h_pose = M34::zeros();
+        h_pose
+            .fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(-h_landmark));
+        let du_dpsi = Vector3::new(u.y, -u.x, 0.0);
+        h_pose
+            .fixed_view_mut::<3, 1>(0, 3)
+            .copy_from(&(dz_dpcam * (self.r_cam_heading * du_dpsi)));
+        let w = &self.model.whiten;
+        Some((w * h_pose, w * h_landmark))
+    }
 }
 
 /// What a predicted observation constrains.
@@ -262,6 +332,7 @@ fn predict_with<M: LosModel>(
     let view = camera.view_test();
     let observe = ObservationModel::new(camera, &params.observation);
     let r2 = camera.max_range_m * camera.max_range_m;
+    let (r_body_cam, t_body_cam) = (camera.mount.r_body_cam(), camera.mount.t_body_cam());
     let mut planned: Vec<Vec<M::Los>> = vec![Vec::new(); reach.len()];
     let mut instances: Vec<Instance<M::Los>> = Vec::new();
     let mut old_slot: Vec<Option<usize>> = vec![None; reach.len()];
@@ -273,7 +344,8 @@ fn predict_with<M: LosModel>(
         let (odo_prev, odo_next) = odometry_jacobians(&prev, x, &params.odometry);
         let mut observations = Vec::new();
         let mut reports = Vec::with_capacity(reach.len());
-        let frame = camera.frame(x);
+        let frame = Camera::frame_with(x, &r_body_cam, &t_body_cam);
+        let observe_here = observe.at(x);
         for (r, &j) in reach.iter().enumerate() {
             let lm = &map[j];
             let mut report = ObservationReport {
@@ -298,8 +370,8 @@ fn predict_with<M: LosModel>(
                 } else {
                     // Straight above or below the camera the azimuth is undefined: no usable
                     // measurement.
-                    observe
-                        .jacobians(x, &lm.p_world)
+                    observe_here
+                        .jacobians(&lm.p_world)
                         .ok_or(NotAcquired::OutOfView)
                 }
             };
@@ -515,6 +587,35 @@ mod tests {
                 assert!((num[(i, k + 4)] - jb[(i, k)]).abs() < 1e-5, "jb {i} {k}");
             }
         }
+    }
+
+    #[test]
+    fn observation_jacobians_at_a_pose_are_the_estimation_layers() {
+        let noise = ObservationNoise::default();
+        let cam = Camera {
+            mount: crate::perception::CameraMount {
+                t_body_cam_m: [0.2, -0.1, 0.05],
+                yaw_rad: 0.1,
+                tilt_down_rad: 0.2,
+            },
+            ..Default::default()
+        };
+        let model = ObservationModel::new(&cam, &noise);
+        let mut x = UavPose::new(Vector3::new(1.0, 2.0, 10.0), 0.4);
+        x.roll_rad = 0.05;
+        x.pitch_rad = -0.03;
+        let at = model.at(&x);
+        for l in [
+            Vector3::new(20.0, 9.0, 0.5),
+            Vector3::new(-3.0, 40.0, -2.0),
+            Vector3::new(1.0, 2.0, -30.0),
+        ] {
+            assert_eq!(at.jacobians(&l), model.jacobians(&x, &l), "{l:?}");
+        }
+        // At the camera centre both refuse.
+        let centre = x.p_world + x.r_world_body() * cam.mount.t_body_cam();
+        assert_eq!(at.jacobians(&centre), None);
+        assert_eq!(model.jacobians(&x, &centre), None);
     }
 
     #[test]
