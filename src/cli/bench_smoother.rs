@@ -41,7 +41,10 @@ $SIGHTLINE_DATA, ../shared/data next to the repository, or /work/shared/data, an
 as skipped when absent. Then the seeded synthetic online sequence (5,000 UAV keyframes, ~10 \
 range-azimuth-elevation observations each, a lap every 1,000 keyframes) fed through \
 Smoother::update: median and p99 update time over the 200 updates ending at keyframe 1,000 and \
-5,000. Peak memory is the process's VmHWM. Build with --release for meaningful figures.")]
+5,000 (and at the end of every lap), with the online chi2 against a batch Gauss-Newton solve of \
+the same graph at 1,000 keyframes and at the end (chi2_gap_rel = (online - batch) / batch). \
+--online-keyframes shortens the run; the 5,000-keyframe figures are then absent. Peak memory is \
+the process's VmHWM. Build with --release for meaningful figures.")]
 pub struct BenchSmootherArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
@@ -55,6 +58,9 @@ pub struct BenchSmootherArgs {
     /// Only the datasets whose file name contains this.
     #[arg(long, value_name = "TEXT")]
     pub only: Option<String>,
+    /// Keyframes of the online sequence.
+    #[arg(long, value_name = "N", default_value_t = 5000)]
+    pub online_keyframes: usize,
 }
 
 #[derive(serde::Serialize)]
@@ -72,12 +78,30 @@ struct DatasetRow {
 }
 
 #[derive(serde::Serialize)]
+struct WindowRow {
+    keyframes: usize,
+    median_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+}
+
+#[derive(serde::Serialize)]
 struct OnlineRow {
     median_ms_1000: f64,
     p99_ms_1000: f64,
-    median_ms_5000: f64,
-    p99_ms_5000: f64,
-    max_ms_5000: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    median_ms_5000: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    p99_ms_5000: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    max_ms_5000: Option<f64>,
+    /// The 200 updates ending at each lap (every 1,000 keyframes) and at the end.
+    windows: Vec<WindowRow>,
+    /// Largest update of the whole run.
+    max_ms: f64,
+    /// (online − batch) / batch chi2 at 1,000 keyframes and at the end.
+    chi2_gap_rel_1000: f64,
+    chi2_gap_rel_end: f64,
     total_s: f64,
     keyframes: usize,
     factors: usize,
@@ -203,27 +227,55 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
     let online = if args.skip_online {
         None
     } else {
+        let n = args.online_keyframes;
+        anyhow::ensure!(n >= 1000, "--online-keyframes must be >= 1000, got {n}");
         if !args.json {
-            eprintln!("bench smoother: online sequence (5,000 keyframes) ...");
+            eprintln!("bench smoother: online sequence ({n} keyframes) ...");
         }
-        let params = SyntheticParams::default();
+        let params = SyntheticParams {
+            keyframes: n,
+            ..SyntheticParams::default()
+        };
         let start = Instant::now();
         let mut clock = || start.elapsed().as_secs_f64();
-        let run = run_online(&params, SmootherParams::default(), &mut clock)
+        let run = run_online(&params, SmootherParams::default(), &[1000, n], &mut clock)
             .context("online sequence")?;
         let total_s = start.elapsed().as_secs_f64();
         let w1000 = run
             .window(1000)
             .context("the online run is shorter than 1,000 keyframes")?;
-        let w5000 = run
-            .window(5000)
-            .context("the online run is shorter than 5,000 keyframes")?;
+        let w5000 = run.window(5000);
+        let mut ends: Vec<usize> = (1000..=n).step_by(1000).collect();
+        if ends.last() != Some(&n) {
+            ends.push(n);
+        }
+        let windows = ends
+            .iter()
+            .filter_map(|&k| run.window(k))
+            .map(|w| WindowRow {
+                keyframes: w.keyframes,
+                median_ms: w.median_ms,
+                p99_ms: w.p99_ms,
+                max_ms: w.max_ms,
+            })
+            .collect();
+        let gap = |k: usize| {
+            run.checkpoints
+                .iter()
+                .find(|c| c.keyframes == k)
+                .map(|c| c.gap_rel())
+                .unwrap_or(f64::NAN)
+        };
         Some(OnlineRow {
             median_ms_1000: w1000.median_ms,
             p99_ms_1000: w1000.p99_ms,
-            median_ms_5000: w5000.median_ms,
-            p99_ms_5000: w5000.p99_ms,
-            max_ms_5000: w5000.max_ms,
+            median_ms_5000: w5000.map(|w| w.median_ms),
+            p99_ms_5000: w5000.map(|w| w.p99_ms),
+            max_ms_5000: w5000.map(|w| w.max_ms),
+            windows,
+            max_ms: run.step_s.iter().fold(0.0f64, |m, s| m.max(s * 1e3)),
+            chi2_gap_rel_1000: gap(1000),
+            chi2_gap_rel_end: gap(n),
             total_s,
             keyframes: run.step_s.len(),
             factors: run.factors,
@@ -306,18 +358,25 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
     if let Some(o) = &r.online {
         writeln!(
             out,
-            "online sequence ({} keyframes, {} factors, {:.1} s total):",
-            o.keyframes, o.factors, o.total_s
+            "online sequence ({} keyframes, {} factors, {:.1} s total, largest update {:.1} ms):",
+            o.keyframes, o.factors, o.total_s, o.max_ms
         )?;
         writeln!(
             out,
-            "  at 1,000 keyframes: median {:.3} ms, p99 {:.3} ms",
-            o.median_ms_1000, o.p99_ms_1000
+            "  {:>9} {:>12} {:>10} {:>10}",
+            "keyframes", "median (ms)", "p99 (ms)", "max (ms)"
         )?;
+        for w in &o.windows {
+            writeln!(
+                out,
+                "  {:>9} {:>12.2} {:>10.2} {:>10.2}",
+                w.keyframes, w.median_ms, w.p99_ms, w.max_ms
+            )?;
+        }
         writeln!(
             out,
-            "  at 5,000 keyframes: median {:.3} ms, p99 {:.3} ms, max {:.3} ms",
-            o.median_ms_5000, o.p99_ms_5000, o.max_ms_5000
+            "  chi2 above the batch optimum: {:.1e} relative at 1,000 keyframes, {:.1e} at {}",
+            o.chi2_gap_rel_1000, o.chi2_gap_rel_end, o.keyframes
         )?;
     }
     if let Some(m) = r.online.as_ref().and_then(|o| o.peak_rss_mb) {

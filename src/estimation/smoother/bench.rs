@@ -3,6 +3,8 @@
 
 use super::{Smoother, SmootherParams};
 use crate::estimation::error::EstimationError;
+use crate::estimation::factor::Graph;
+use crate::estimation::solver::{Method, SolverParams, solve};
 use crate::estimation::synthetic::{OnlineSequence, SyntheticParams};
 
 /// Updates per statistics window: "at N keyframes" means the `WINDOW` updates ending with
@@ -24,6 +26,27 @@ pub struct OnlineRun {
     pub variables: usize,
     /// Number of factors at the end.
     pub factors: usize,
+    /// At each requested checkpoint: the online chi2 and the batch optimum's, from a
+    /// Gauss-Newton solve of the same graph started at the online estimate.
+    pub checkpoints: Vec<Checkpoint>,
+}
+
+/// The online estimate against the batch optimum at one keyframe count.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Checkpoint {
+    /// Keyframes in the graph.
+    pub keyframes: usize,
+    /// chi2 of the online estimate.
+    pub chi2_online: f64,
+    /// chi2 of the batch optimum.
+    pub chi2_batch: f64,
+}
+
+impl Checkpoint {
+    /// `(online − batch) / batch`: how far above the optimum the online estimate is.
+    pub fn gap_rel(&self) -> f64 {
+        (self.chi2_online - self.chi2_batch) / self.chi2_batch
+    }
 }
 
 /// Median and 99th percentile of the step times, milliseconds, over one window.
@@ -73,10 +96,13 @@ impl OnlineRun {
 
 /// Generates the sequence of `params` and feeds it through a smoother, initialising each new
 /// pose from the current estimate and the odometry (as an online system does). `clock` returns
-/// seconds from any fixed origin; it is read just before and just after each `update`.
+/// seconds from any fixed origin; it is read just before and just after each `update`. After
+/// the updates ending at each of `checkpoints` keyframes, a batch Gauss-Newton solve of the same
+/// graph (not timed) gives the optimum the online estimate is compared with.
 pub fn run_online(
     params: &SyntheticParams,
     smoother_params: SmootherParams,
+    checkpoints: &[usize],
     clock: &mut dyn FnMut() -> f64,
 ) -> Result<OnlineRun, EstimationError> {
     let seq = OnlineSequence::generate(params)?;
@@ -88,7 +114,9 @@ pub fn run_online(
         reeliminated: Vec::with_capacity(seq.steps.len()),
         variables: 0,
         factors: 0,
+        checkpoints: Vec::new(),
     };
+    let mut graph = Graph::new();
     for step in &seq.steps {
         let init = step.initial_values_from(smoother.estimate(), &seq.camera);
         let factors = step.factors();
@@ -101,6 +129,25 @@ pub fn run_online(
         run.reeliminated.push(report.reeliminated_variables);
         run.variables = report.variables;
         run.factors = report.factors;
+        if checkpoints.is_empty() {
+            continue;
+        }
+        for f in step.factors() {
+            graph.add_boxed(f);
+        }
+        if checkpoints.contains(&(step.index + 1)) {
+            let batch = SolverParams {
+                relative_error_tol: 1e-14,
+                absolute_error_tol: 1e-12,
+                ..SolverParams::with_method(Method::GaussNewton)
+            };
+            let (_, r) = solve(&graph, smoother.estimate(), &batch)?;
+            run.checkpoints.push(Checkpoint {
+                keyframes: step.index + 1,
+                chi2_online: report.chi2_after,
+                chi2_batch: r.chi2_final,
+            });
+        }
     }
     Ok(run)
 }
