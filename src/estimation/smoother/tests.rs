@@ -240,3 +240,34 @@ fn local_engine_failed_update_keeps_state() {
 fn local_engine_marginals_match_dense_inverse() {
     check_marginals_match_dense_inverse(Engine::Local);
 }
+
+#[test]
+fn online_run_reports_its_distance_from_the_batch_optimum() {
+    // Two laps of 30 keyframes: the checkpoints fall before and after the loop closes.
+    let params = small_params(70);
+    let mut tick = 0.0;
+    let mut clock = || {
+        tick += 0.5;
+        tick
+    };
+    let run = bench::run_online(&params, SmootherParams::default(), &[25, 70], &mut clock).unwrap();
+    // The injected clock is read once before and once after every update.
+    assert_eq!(run.step_s.len(), 70);
+    assert!(run.step_s.iter().all(|s| *s == 0.5));
+    assert_eq!(
+        run.checkpoints
+            .iter()
+            .map(|c| c.keyframes)
+            .collect::<Vec<_>>(),
+        vec![25, 70]
+    );
+    for c in &run.checkpoints {
+        assert!(
+            c.gap_rel().abs() < 1e-6,
+            "{} keyframes: online chi2 {} vs batch {}",
+            c.keyframes,
+            c.chi2_online,
+            c.chi2_batch
+        );
+    }
+}
