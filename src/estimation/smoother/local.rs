@@ -122,11 +122,15 @@ pub(crate) struct LocalEngine {
     epoch: u32,
 }
 
+/// A variable's state before an update touched it: linearisation point, pending gradient,
+/// diagonal Hessian block.
+type SavedVar = (Variable, Option<Pending>, Option<DMatrix<f64>>);
+
 /// What an update changed, to restore if it fails.
 #[derive(Debug, Default)]
 pub(crate) struct Undo {
     pub values: BTreeMap<Key, Variable>,
-    vars: BTreeMap<u32, (Variable, Option<Pending>, Option<DMatrix<f64>>)>,
+    vars: BTreeMap<u32, SavedVar>,
     cache: BTreeMap<usize, (Option<Cached>, f64)>,
 }
 
