@@ -61,6 +61,11 @@ pub struct BenchSmootherArgs {
     /// Keyframes of the online sequence.
     #[arg(long, value_name = "N", default_value_t = 5000)]
     pub online_keyframes: usize,
+    /// The online smoother's decrease tolerance (fraction of chi2 left outside the solved
+    /// region; the smoother's default when absent). Larger is faster and further from the
+    /// batch optimum, which the benchmark reports.
+    #[arg(long, value_name = "F")]
+    pub decrease_tolerance: Option<f64>,
 }
 
 #[derive(serde::Serialize)]
@@ -102,6 +107,7 @@ struct OnlineRow {
     /// (online − batch) / batch chi2 at 1,000 keyframes and at the end.
     chi2_gap_rel_1000: f64,
     chi2_gap_rel_end: f64,
+    decrease_tolerance: f64,
     total_s: f64,
     keyframes: usize,
     factors: usize,
@@ -238,8 +244,17 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         };
         let start = Instant::now();
         let mut clock = || start.elapsed().as_secs_f64();
-        let run = run_online(&params, SmootherParams::default(), &[1000, n], &mut clock)
-            .context("online sequence")?;
+        let mut smoother = SmootherParams::default();
+        if let Some(t) = args.decrease_tolerance {
+            anyhow::ensure!(
+                t.is_finite() && t > 0.0,
+                "--decrease-tolerance must be finite and > 0, got {t}"
+            );
+            smoother.decrease_tolerance = t;
+        }
+        let decrease_tolerance = smoother.decrease_tolerance;
+        let run =
+            run_online(&params, smoother, &[1000, n], &mut clock).context("online sequence")?;
         let total_s = start.elapsed().as_secs_f64();
         let w1000 = run
             .window(1000)
@@ -276,6 +291,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             max_ms: run.step_s.iter().fold(0.0f64, |m, s| m.max(s * 1e3)),
             chi2_gap_rel_1000: gap(1000),
             chi2_gap_rel_end: gap(n),
+            decrease_tolerance,
             total_s,
             keyframes: run.step_s.len(),
             factors: run.factors,
@@ -358,8 +374,8 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
     if let Some(o) = &r.online {
         writeln!(
             out,
-            "online sequence ({} keyframes, {} factors, {:.1} s total, largest update {:.1} ms):",
-            o.keyframes, o.factors, o.total_s, o.max_ms
+            "online sequence ({} keyframes, {} factors, decrease tolerance {:e}, {:.1} s total, largest update {:.1} ms):",
+            o.keyframes, o.factors, o.decrease_tolerance, o.total_s, o.max_ms
         )?;
         writeln!(
             out,
