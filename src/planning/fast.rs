@@ -460,8 +460,10 @@ fn update<const FMA: bool>(
     #[cfg(target_arch = "x86_64")]
     if FMA {
         // SAFETY: as for the gather.
-        unsafe { avx2::subtract_gram_lower(&mut st.p, s, n, w, rows) };
-        st.mirror_lower();
+        unsafe {
+            avx2::subtract_gram_lower(&mut st.p, s, n, w, rows);
+            avx2::mirror_lower(&mut st.p, s, n);
+        }
         return Some(());
     }
     let mut i0 = 0;
@@ -604,6 +606,54 @@ mod avx2 {
                 }
             }
             j += if wide { 16 } else { 8 };
+        }
+    }
+
+    /// Copies the lower triangle of the first `n` rows onto the upper one, by 4×4 blocks
+    /// transposed in registers (the diagonal blocks element by element); blocks may reach into
+    /// the padding.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn mirror_lower(p: &mut [f64], s: usize, n: usize) {
+        debug_assert!(s.is_multiple_of(8) && n <= s && s * s <= p.len());
+        let pp = p.as_mut_ptr();
+        let nb = n.div_ceil(4) * 4;
+        let mut i = 0;
+        while i < nb {
+            // SAFETY: rows and columns below nb <= s.
+            unsafe {
+                for a in 0..4 {
+                    for b in a + 1..4 {
+                        *pp.add((i + a) * s + i + b) = *pp.add((i + b) * s + i + a);
+                    }
+                }
+                let mut j = i + 4;
+                while j < nb {
+                    // Block (rows j..j+4, columns i..i+4) transposed into (rows i.., columns j..).
+                    let r0 = _mm256_loadu_pd(pp.add(j * s + i));
+                    let r1 = _mm256_loadu_pd(pp.add((j + 1) * s + i));
+                    let r2 = _mm256_loadu_pd(pp.add((j + 2) * s + i));
+                    let r3 = _mm256_loadu_pd(pp.add((j + 3) * s + i));
+                    let t0 = _mm256_unpacklo_pd(r0, r1);
+                    let t1 = _mm256_unpackhi_pd(r0, r1);
+                    let t2 = _mm256_unpacklo_pd(r2, r3);
+                    let t3 = _mm256_unpackhi_pd(r2, r3);
+                    _mm256_storeu_pd(pp.add(i * s + j), _mm256_permute2f128_pd(t0, t2, 0x20));
+                    _mm256_storeu_pd(
+                        pp.add((i + 1) * s + j),
+                        _mm256_permute2f128_pd(t1, t3, 0x20),
+                    );
+                    _mm256_storeu_pd(
+                        pp.add((i + 2) * s + j),
+                        _mm256_permute2f128_pd(t0, t2, 0x31),
+                    );
+                    _mm256_storeu_pd(
+                        pp.add((i + 3) * s + j),
+                        _mm256_permute2f128_pd(t1, t3, 0x31),
+                    );
+                    j += 4;
+                }
+            }
+            i += 4;
         }
     }
 
