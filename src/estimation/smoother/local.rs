@@ -89,6 +89,9 @@ const GROW_KEEP: f64 = 0.25;
 /// (a loop closure reaches round the loop in two or three rounds instead of five or six).
 const GROW_HOPS: usize = 4;
 
+/// A region grown past `1 / WHOLE_GRAPH_DIVISOR` of the variables becomes the whole graph.
+const WHOLE_GRAPH_DIVISOR: usize = 8;
+
 /// Linearise in parallel above this many factors (below it the pool costs more than it saves).
 const PARALLEL_FACTORS: usize = 64;
 
@@ -414,6 +417,12 @@ impl LocalEngine {
             hops = (hops * GROW_HOPS).max(1);
             // Region marks stay valid across rounds (same epoch), so growth only adds.
             self.expand(&violators, hops, region_epoch, &mut region);
+            if region.len() * WHOLE_GRAPH_DIVISOR >= self.vars.len() {
+                // A disturbance this wide (a loop closure) reaches the whole graph in a few more
+                // rounds; one round on everything costs less than those.
+                let all: Vec<u32> = (0..self.vars.len() as u32).collect();
+                self.expand(&all, 0, region_epoch, &mut region);
+            }
         }
     }
 
