@@ -32,21 +32,35 @@ use nalgebra::{DMatrix, Matrix3, Matrix4};
 
 use super::predict::{Prediction, Target};
 
+/// Buffers of the forward pass, kept from one candidate to the next (one per worker thread), so
+/// that evaluating a candidate allocates almost nothing. Their contents carry no meaning between
+/// calls.
+#[derive(Debug, Default)]
+pub(crate) struct Scratch {
+    p: Vec<f64>,
+    w: Vec<f64>,
+    sm: Vec<f64>,
+    batch: Vec<(usize, usize)>,
+    keep: Vec<usize>,
+    vars: Vec<Var>,
+}
+
 /// Per step: predicted position covariance of that step's pose, given all factors up to it.
 /// `Err(step)` (1-based) where the predicted problem is not positive definite.
 pub(crate) fn forward_pass(
     pred: &Prediction,
     prior: &DMatrix<f64>,
+    scratch: &mut Scratch,
 ) -> Result<Vec<Matrix3<f64>>, usize> {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
-            return unsafe { forward_pass_avx2_fma(pred, prior) };
+            return unsafe { forward_pass_avx2_fma(pred, prior, scratch) };
         }
     }
-    forward_pass_with::<false>(pred, prior)
+    forward_pass_with::<false>(pred, prior, scratch)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -54,8 +68,9 @@ pub(crate) fn forward_pass(
 unsafe fn forward_pass_avx2_fma(
     pred: &Prediction,
     prior: &DMatrix<f64>,
+    scratch: &mut Scratch,
 ) -> Result<Vec<Matrix3<f64>>, usize> {
-    forward_pass_with::<true>(pred, prior)
+    forward_pass_with::<true>(pred, prior, scratch)
 }
 
 /// `a·b + c`, fused where the pass is compiled with FMA.
@@ -71,7 +86,7 @@ const GROUP: usize = 4;
 const LANES: usize = 8;
 
 /// A variable of the small state other than the pose.
-#[derive(Clone, Copy, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Var {
     Old(usize),
     Instance(usize),
@@ -86,6 +101,8 @@ struct State {
     n: usize,
     /// Live variables in state order; variable `i` sits at `4 + 3·i`.
     vars: Vec<Var>,
+    /// Scratch for [`State::drop_vars`].
+    keep: Vec<usize>,
 }
 
 impl State {
@@ -109,18 +126,17 @@ impl State {
         if !self.vars.iter().any(|v| gone(*v)) {
             return;
         }
-        let keep: Vec<usize> = (0..4)
-            .chain(
+        let mut keep = std::mem::take(&mut self.keep);
+        keep.clear();
+        keep.extend(
+            (0..4).chain(
                 self.vars
                     .iter()
                     .enumerate()
                     .filter(|(_, v)| !gone(**v))
                     .flat_map(|(i, _)| 4 + 3 * i..7 + 3 * i),
-            )
-            .collect();
-        if keep.len() == self.n {
-            return;
-        }
+            ),
+        );
         let s = self.stride;
         // Destinations never pass their sources, so compacting in place in order is safe.
         for (a, &ka) in keep.iter().enumerate() {
@@ -130,6 +146,7 @@ impl State {
         }
         self.vars.retain(|v| !gone(*v));
         self.n = keep.len();
+        self.keep = keep;
     }
 }
 
@@ -137,6 +154,7 @@ impl State {
 fn forward_pass_with<const FMA: bool>(
     pred: &Prediction,
     prior: &DMatrix<f64>,
+    scratch: &mut Scratch,
 ) -> Result<Vec<Matrix3<f64>>, usize> {
     let m = pred.old.len();
     let n0 = 4 + 3 * m;
@@ -161,11 +179,21 @@ fn forward_pass_with<const FMA: bool>(
     let tracked = |k: usize| spawn_at[k] != usize::MAX && last_inst[k] > spawn_at[k];
     let most = n0 + 3 * (0..pred.n_instances).filter(|&k| tracked(k)).count();
     let stride = most.div_ceil(LANES) * LANES;
+    // Buffers from the scratch: stale values beyond what is written are padding, never read
+    // into a result (rows and columns enter the live state only by being written).
+    let mut p = std::mem::take(&mut scratch.p);
+    if p.len() < stride * stride {
+        p.resize(stride * stride, 0.0);
+    }
+    let mut vars = std::mem::take(&mut scratch.vars);
+    vars.clear();
+    vars.extend((0..m).map(Var::Old));
     let mut st = State {
-        p: vec![0.0; stride * stride],
+        p,
         stride,
         n: n0,
-        vars: (0..m).map(Var::Old).collect(),
+        vars,
+        keep: std::mem::take(&mut scratch.keep),
     };
     for i in 0..n0 {
         for j in 0..n0 {
@@ -179,17 +207,68 @@ fn forward_pass_with<const FMA: bool>(
         .map(|s| s.observations.len())
         .max()
         .unwrap_or(0);
-    let mut w = vec![0.0; 3 * max_obs.max(2) * stride];
-    let mut out = Vec::with_capacity(pred.steps.len());
+    let mut w = std::mem::take(&mut scratch.w);
+    if w.len() < 3 * max_obs.max(2) * stride {
+        w.resize(3 * max_obs.max(2) * stride, 0.0);
+    }
     // (offset, observation) of the step's updates.
-    let mut batch: Vec<(usize, usize)> = Vec::with_capacity(max_obs);
-    let mut sm = Vec::with_capacity(9 * max_obs * max_obs);
+    let mut batch = std::mem::take(&mut scratch.batch);
+    let mut sm = std::mem::take(&mut scratch.sm);
+    let out = steps_forward::<FMA>(
+        pred,
+        &mut st,
+        &mut w,
+        &mut batch,
+        &mut sm,
+        &Lifetimes {
+            last_old: &last_old,
+            spawn_at: &spawn_at,
+            last_inst: &last_inst,
+        },
+    );
+    *scratch = Scratch {
+        p: st.p,
+        w,
+        sm,
+        batch,
+        keep: st.keep,
+        vars: st.vars,
+    };
+    out
+}
+
+/// When each variable of the small state is first and last observed.
+struct Lifetimes<'a> {
+    last_old: &'a [usize],
+    spawn_at: &'a [usize],
+    last_inst: &'a [usize],
+}
+
+impl Lifetimes<'_> {
+    /// Whether instance `k` is seen again after its spawn (and so enters the state).
+    fn tracked(&self, k: usize) -> bool {
+        self.spawn_at[k] != usize::MAX && self.last_inst[k] > self.spawn_at[k]
+    }
+}
+
+#[inline(always)]
+fn steps_forward<const FMA: bool>(
+    pred: &Prediction,
+    st: &mut State,
+    w: &mut [f64],
+    batch: &mut Vec<(usize, usize)>,
+    sm: &mut Vec<f64>,
+    life: &Lifetimes<'_>,
+) -> Result<Vec<Matrix3<f64>>, usize> {
+    let tracked = |k: usize| life.tracked(k);
+    let (last_old, last_inst) = (life.last_old, life.last_inst);
+    let mut out = Vec::with_capacity(pred.steps.len());
     for (t, step) in pred.steps.iter().enumerate() {
         // Odometry: x_t = G x_{t-1} + noise, in the pose slot.
         let b_inv = step.odo_next.try_inverse().ok_or(t + 1)?;
         let g: Matrix4<f64> = -b_inv * step.odo_prev;
         let q = b_inv * b_inv.transpose();
-        propagate::<FMA>(&mut st, &g, &q, &mut w);
+        propagate::<FMA>(st, &g, &q, w);
 
         // Spawns first (factors commute): a tracked instance enters as l = G_v x + noise.
         for o in &step.observations {
@@ -200,7 +279,7 @@ fn forward_pass_with<const FMA: bool>(
                 let hl_inv = o.h_l.try_inverse().ok_or(t + 1)?;
                 let gv = -hl_inv * o.h_pose;
                 let rv = hl_inv * hl_inv.transpose();
-                spawn::<FMA>(&mut st, &gv, &rv);
+                spawn::<FMA>(st, &gv, &rv);
                 st.vars.push(Var::Instance(k));
             }
         }
@@ -219,7 +298,7 @@ fn forward_pass_with<const FMA: bool>(
         // In groups: the update's cost is shared by the group, while the triangular solve
         // grows with the square of its size.
         for group in batch.chunks(GROUP) {
-            update::<FMA>(&mut st, step, group, &mut w, &mut sm).ok_or(t + 1)?;
+            update::<FMA>(st, step, group, w, sm).ok_or(t + 1)?;
         }
 
         let s = st.stride;
@@ -741,6 +820,7 @@ mod tests {
             .collect();
         let start = *est.get::<UavPose>(map.current_pose).unwrap();
         let (mut big_batch, mut tracked, mut dropped_early) = (0, 0, 0);
+        let (mut portable_scratch, mut fused_scratch) = (Scratch::default(), Scratch::default());
         for c in random_candidates(&start, 6, 30, params.step_length_m, 9) {
             let poses = c.expand(&start, params.step_length_m).unwrap();
             let reach = in_reach(&landmarks, &poses, params.camera.max_range_m);
@@ -749,8 +829,10 @@ mod tests {
             keys.extend_from_slice(&pred.old);
             let prior = map.information.joint_covariance(&keys).unwrap();
             let naive = naive_pass(&map.information, map.current_pose, &pred).unwrap();
-            let portable = forward_pass_with::<false>(&pred, &prior).unwrap();
-            let fused = forward_pass(&pred, &prior).unwrap();
+            // One scratch each across all candidates: stale buffers must not leak into results.
+            let portable =
+                forward_pass_with::<false>(&pred, &prior, &mut portable_scratch).unwrap();
+            let fused = forward_pass(&pred, &prior, &mut fused_scratch).unwrap();
             for (t, ((a, b), r)) in portable.iter().zip(&fused).zip(&naive).enumerate() {
                 for x in [a, b] {
                     let rel = (x.trace().sqrt() - r.trace().sqrt()).abs() / r.trace().sqrt();

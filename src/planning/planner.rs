@@ -11,7 +11,7 @@ use rayon::prelude::*;
 
 use super::candidate::Candidate;
 use super::error::PlanError;
-use super::fast::forward_pass;
+use super::fast::{Scratch, forward_pass};
 use super::marginal::{MarginalSource, SparseInformation};
 use super::naive::naive_pass;
 use super::params::{Objective, PlannerParams};
@@ -225,9 +225,20 @@ impl Planner {
                     .filter(|(_, w)| **w)
                     .try_for_each(|(lm, _)| {
                         if directions {
-                            lm.directions = belief
+                            let mut d = belief
                                 .preserved
                                 .preserved_directions(lm.key, belief.estimate)?;
+                            // Identical LOS (a pass flown again over the same keyframe
+                            // positions) answer every cone test alike: keep one of each.
+                            d.sort_unstable_by_key(|x| {
+                                let o = &x.offset_m;
+                                [o.x.to_bits(), o.y.to_bits(), o.z.to_bits()]
+                            });
+                            d.dedup_by_key(|x| {
+                                let o = &x.offset_m;
+                                [o.x.to_bits(), o.y.to_bits(), o.z.to_bits()]
+                            });
+                            lm.directions = d;
                         } else {
                             lm.preserved = belief.preserved.preserved(lm.key, belief.estimate)?;
                         }
@@ -259,7 +270,7 @@ impl Planner {
             .into_par_iter()
             .zip(reaches.into_par_iter())
             .enumerate()
-            .map(|(index, (poses, reach))| {
+            .map_init(Scratch::default, |scratch, (index, (poses, reach))| {
                 let name = &candidates[index].name;
                 let nominal = predict(&start, &poses, &map, &reach, params, &mut MostLikely);
                 let sampled = match &draws {
@@ -306,7 +317,7 @@ impl Planner {
                             let prior = DMatrix::from_fn(idx.len(), idx.len(), |i, j| {
                                 joint[(idx[i], idx[j])]
                             });
-                            forward_pass(pred, &prior).map_err(|step| {
+                            forward_pass(pred, &prior, scratch).map_err(|step| {
                                 PlanError::NotPositiveDefinite {
                                     candidate: name.clone(),
                                     step,

@@ -398,6 +398,10 @@ fn predict_with<M: LosModel>(
                     h_pose,
                     h_l,
                 });
+                if planned[r].capacity() == 0 {
+                    // At most one a step: one allocation instead of a growing one.
+                    planned[r].reserve_exact(poses.len() - t);
+                }
                 planned[r].push(los);
                 report.gamma = true;
             } else {
