@@ -90,7 +90,7 @@ const GROW_KEEP: f64 = 0.25;
 const GROW_HOPS: usize = 4;
 
 /// A region grown past `1 / WHOLE_GRAPH_DIVISOR` of the variables becomes the whole graph.
-const WHOLE_GRAPH_DIVISOR: usize = 8;
+const WHOLE_GRAPH_DIVISOR: usize = 2;
 
 /// Linearise in parallel above this many factors (below it the pool costs more than it saves).
 const PARALLEL_FACTORS: usize = 64;
