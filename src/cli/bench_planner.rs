@@ -299,9 +299,13 @@ pub fn run(args: BenchPlannerArgs) -> anyhow::Result<ExitCode> {
             subset.len()
         );
         println!("  largest relative difference        {max_rel_diff:.2e}");
-        println!(
-            "  flatness sweep (same planning point and recent history; bigger maps add earlier laps):"
-        );
+        if args.survey == "lawnmower" {
+            println!("  flatness sweep (lawnmower: each map ends elsewhere, so the work differs):");
+        } else {
+            println!(
+                "  flatness sweep (same planning point and recent history; bigger maps add earlier laps):"
+            );
+        }
         println!(
             "    keyframes   total ms   in reach   re-identified   new-instance obs   involved   factorisation ms (not timed)"
         );

@@ -208,7 +208,7 @@ pub(crate) fn decided(d: f64, scale: f64) -> Option<bool> {
 /// The split cone test of `viewpoint` mode (`|wrap(λ_H − λ_H,s)| < r_IMP` and
 /// `|λ_V − λ_V,s| < r_IMP`) on [`LosDirection`]s, with `cos r_IMP` precomputed: since both
 /// differences lie in [−π, π] and r_IMP in (0, π], `|Δ| < r_IMP ⟺ cos Δ > cos r_IMP`, and
-/// `cos Δ` is a dot product of the two unit 2-vectors. Within [`COSINE_BAND`] of the threshold
+/// `cos Δ` is a dot product of the two unit 2-vectors. Within 1e-12 (in cosine) of the threshold
 /// (and for degenerate directions) the angles decide, so the answer is the angle test's exactly.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SplitCone {

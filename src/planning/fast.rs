@@ -19,8 +19,14 @@
 //! - A step's observations are one batched update of rank 3k (`P ← P − W S⁻¹ Wᵀ`, `W = P Hᵀ`,
 //!   `S = H P Hᵀ + I`; factors commute, so spawns go first). Only the lower triangle is updated
 //!   and then mirrored.
-//! - The loops are written over contiguous rows in fixed chunks of 8, and the whole pass is
-//!   compiled twice: with AVX2 and FMA (picked at run time where the CPU has them) and portable.
+//! - A step's observations go in groups of [`GROUP`] (the triangular solve grows with the square
+//!   of the group, the Gram update does not).
+//! - The whole pass is compiled twice, with AVX2 and FMA (picked at run time where the CPU has
+//!   them; the gather, solve, Gram update and mirror are then hand-written register-blocked
+//!   kernels) and portable (loops over contiguous rows in fixed chunks of 8); a test checks both
+//!   against the naive reference. The two differ in the last bits (fused multiply-adds), each is
+//!   deterministic.
+//! - Buffers are kept per worker thread ([`Scratch`]), so a candidate allocates almost nothing.
 //!
 //! The cost per step is O(n²·k) in the live state's size n and the step's observations k,
 //! independent of the SLAM graph.
