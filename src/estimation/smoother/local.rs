@@ -10,8 +10,11 @@
 //! boundary variable moves by the change of those factors' `J_kᵀ r` over the round; no extra
 //! linearisation is needed to know it. While the pending decreases sum to more than
 //! `decrease_tolerance · chi2`, the largest join `R` (with rings of neighbours, four times as
-//! many each round) and the solve goes on from where it stopped. A routine step stays local; a loop
-//! closure grows `R` over the loop in a few rounds.
+//! many each round) and the solve goes on from where it stopped; a region past half of the
+//! variables becomes the whole graph. A routine step stays local; a loop closure grows `R` over
+//! the loop in a few rounds. The bookkeeping can underestimate what a loop-wide smooth mode
+//! still holds (by ~100× on the benchmark flight), hence the small default tolerance; `bench
+//! smoother` measures the distance from a batch solve.
 //!
 //! **Linearisation.** Every variable has a linearisation point `θ` and every factor a cached
 //! linearisation at the points of its variables; the factor's residual is its linear model
