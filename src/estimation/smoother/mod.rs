@@ -26,6 +26,7 @@ use nalgebra::DMatrix;
 use super::error::EstimationError;
 use super::factor::Factor;
 use super::key::Key;
+use super::marginals::Marginals;
 use super::values::Values;
 
 /// Which linear-algebra engine the smoother runs (see the module documentation).
@@ -271,6 +272,19 @@ impl Smoother {
     /// Marginal covariance of one variable at the current estimate (tangent order of its type).
     pub fn marginal_covariance(&mut self, key: Key) -> Result<DMatrix<f64>, EstimationError> {
         self.joint_marginal(&[key])
+    }
+
+    /// The marginals at the current estimate as a value of their own (every factor linearised
+    /// once, one fill-reducing order), which answers joint-covariance queries from `&self` and
+    /// from several threads: what a planner's belief needs while the smoother goes on.
+    pub fn marginals(&self) -> Result<Marginals, EstimationError> {
+        use rayon::prelude::*;
+        let linear = self
+            .factors
+            .par_iter()
+            .map(|f| f.linearize(&self.values))
+            .collect::<Result<Vec<_>, _>>()?;
+        Marginals::from_linear_factors(linear, &self.values)
     }
 
     /// Joint marginal covariance of `keys` at the current estimate, blocks in the order given.

@@ -271,3 +271,21 @@ fn online_run_reports_its_distance_from_the_batch_optimum() {
         );
     }
 }
+
+#[test]
+fn detached_marginals_match_the_smoothers_own() {
+    let seq = OnlineSequence::generate(&small_params(50)).unwrap();
+    let mut s = run(Engine::Local, &seq, 50);
+    let lm = s.estimate().keys().filter(|k| !k.is_pose()).nth(2).unwrap();
+    let keys = [Key::pose(49), lm, Key::pose(10)];
+    let own = s.joint_marginal(&keys).unwrap();
+    let detached = s.marginals().unwrap().joint_covariance(&keys).unwrap();
+    let rel = (&own - &detached).norm() / own.norm();
+    assert!(rel < 1e-9, "detached marginals differ by {rel:e}");
+    assert!(
+        s.marginals()
+            .unwrap()
+            .joint_covariance(&[Key::landmark(987_654)])
+            .is_err()
+    );
+}
