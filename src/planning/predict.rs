@@ -6,7 +6,7 @@ use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3};
 
 use super::params::{ObservationNoise, OdometryNoise, PlannerParams};
 use super::report::{InstanceObservation, ObservationReport};
-use crate::estimation::factors::{predict_between_uav, predict_range_azimuth_elevation};
+use crate::estimation::factors::{RaeFrame, predict_between_uav, predict_range_azimuth_elevation};
 use crate::estimation::geometry::CameraExtrinsic;
 use crate::estimation::{Key, UavPose};
 use crate::perception::{
@@ -73,72 +73,25 @@ impl ObservationModel {
 
     /// The model at one pose, for many landmarks.
     fn at(&self, x: &UavPose) -> ObservationAtPose<'_> {
-        // As `predict_range_azimuth_elevation` computes them, once per pose instead of per
-        // landmark (its trigonometry and the unused angles were most of its cost).
-        let r_tilt = x.r_heading_body();
-        let (s, c) = x.yaw_rad.sin_cos();
-        let rzt = Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0);
-        let r_cam_heading: Matrix3<f64> =
-            self.extrinsic.r_body_cam.matrix().transpose() * r_tilt.matrix().transpose();
         ObservationAtPose {
             model: self,
-            p_world: x.p_world,
-            rzt,
-            r_cam_heading,
-            t_cam: self.extrinsic.r_body_cam.matrix().transpose() * self.extrinsic.t_body_cam,
-            m: r_cam_heading * rzt,
+            frame: RaeFrame::new(x, &self.extrinsic),
         }
     }
 }
 
-/// [`ObservationModel`] at one pose: the same Jacobians as `predict_range_azimuth_elevation`,
-/// operation for operation.
+/// [`ObservationModel`] at one pose: the estimation layer's model with its per-pose part
+/// computed once (its trigonometry and the unused angles were most of its cost per landmark).
 struct ObservationAtPose<'a> {
     model: &'a ObservationModel,
-    p_world: Vector3<f64>,
-    rzt: Matrix3<f64>,
-    r_cam_heading: Matrix3<f64>,
-    t_cam: Vector3<f64>,
-    m: Matrix3<f64>,
+    frame: RaeFrame,
 }
-
-/// The estimation layer's threshold below which the range or the horizontal range is degenerate.
-const DEGENERATE_M: f64 = 1e-9;
 
 impl ObservationAtPose<'_> {
     fn jacobians(&self, l_world: &Vector3<f64>) -> Option<(M34, Matrix3<f64>)> {
-        let u = self.rzt * (l_world - self.p_world);
-        let p_cam = self.r_cam_heading * u - self.t_cam;
-        let (x, y, z) = (p_cam.x, p_cam.y, p_cam.z);
-        let rho2 = x * x + y * y;
-        let rho = rho2.sqrt();
-        let r2 = rho2 + z * z;
-        let r = r2.sqrt();
-        if r <= DEGENERATE_M || rho <= DEGENERATE_M {
-            return None;
-        }
-        let dz_dpcam = Matrix3::new(
-            x / r,
-            y / r,
-            z / r,
-            -y / rho2,
-            x / rho2,
-            0.0,
-            -x * z / (rho * r2),
-            -y * z / (rho * r2),
-            rho / r2,
-        );
-        let h_landmark = dz_dpcam * self.m;
-        let mut h_pose = M34::zeros();
-        h_pose
-            .fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&(-h_landmark));
-        let du_dpsi = Vector3::new(u.y, -u.x, 0.0);
-        h_pose
-            .fixed_view_mut::<3, 1>(0, 3)
-            .copy_from(&(dz_dpcam * (self.r_cam_heading * du_dpsi)));
+        let lin = self.frame.linearize(l_world).ok()?;
         let w = &self.model.whiten;
-        Some((w * h_pose, w * h_landmark))
+        Some((w * lin.h_pose, w * lin.h_landmark))
     }
 }
 

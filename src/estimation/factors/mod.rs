@@ -18,8 +18,8 @@ pub use pose3::{
 };
 pub use prior::PriorFactor;
 pub use uav::{
-    BetweenUav, RaePrediction, RangeAzEl, RangeAzimuthElevation, predict_between_uav,
-    predict_range_azimuth_elevation,
+    BetweenUav, RaeFrame, RaeLinearization, RaePrediction, RangeAzEl, RangeAzimuthElevation,
+    predict_between_uav, predict_range_azimuth_elevation,
 };
 
 use crate::estimation::error::EstimationError;

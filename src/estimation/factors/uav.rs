@@ -131,9 +131,111 @@ pub struct RaePrediction {
     pub h_landmark: Matrix3<f64>,
 }
 
+/// The part of the range–azimuth–elevation model that depends only on the pose and the camera:
+/// computed once, it linearises the observation of many landmarks from that pose (the planner
+/// does this for every landmark in reach of every look-ahead step).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RaeFrame {
+    p_world: Vector3<f64>,
+    /// `Rz(ψ)ᵀ`: world → heading frame.
+    rzt: Matrix3<f64>,
+    /// Camera axes ← heading-frame axes.
+    r_cam_heading: Matrix3<f64>,
+    /// `R_body_camᵀ t_body_cam`.
+    t_cam: Vector3<f64>,
+    /// `r_cam_heading · rzt`: camera ← world.
+    m: Matrix3<f64>,
+}
+
+/// The linearised observation of one landmark from a [`RaeFrame`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RaeLinearization {
+    /// The landmark in the camera frame, metres.
+    pub p_cam: Vector3<f64>,
+    /// Range, metres.
+    pub range_m: f64,
+    /// Distance from the camera's vertical axis, metres.
+    pub rho_m: f64,
+    /// `∂z/∂δ_pose`, pose tangent `[dx, dy, dz, dψ]`.
+    pub h_pose: Matrix3x4<f64>,
+    /// `∂z/∂δ_landmark`.
+    pub h_landmark: Matrix3<f64>,
+}
+
+impl RaeFrame {
+    /// The frame of the camera on `pose`: `p_cam = R_body_camᵀ(R_world_bodyᵀ(l − p) − t_body_cam)`,
+    /// `R_world_body` from the pose's yaw and its known roll and pitch.
+    pub fn new(pose: &UavPose, camera: &CameraExtrinsic) -> Self {
+        let r_tilt = pose.r_heading_body();
+        let (s, c) = pose.yaw_rad.sin_cos();
+        let rzt = Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0);
+        let r_cam_heading: Matrix3<f64> =
+            camera.r_body_cam.matrix().transpose() * r_tilt.matrix().transpose();
+        RaeFrame {
+            p_world: pose.p_world,
+            rzt,
+            r_cam_heading,
+            t_cam: camera.r_body_cam.matrix().transpose() * camera.t_body_cam,
+            m: r_cam_heading * rzt,
+        }
+    }
+
+    /// The landmark at `l_world` in the camera frame, with the Jacobians of its measurement.
+    /// Fails (`NonFinite`, not NaN) when it is at the camera centre or exactly on the camera's
+    /// vertical axis, where azimuth and its derivative are undefined.
+    pub fn linearize(&self, l_world: &Vector3<f64>) -> Result<RaeLinearization, EstimationError> {
+        let u = self.rzt * (l_world - self.p_world);
+        let p_cam = self.r_cam_heading * u - self.t_cam;
+        let (x, y, z) = (p_cam.x, p_cam.y, p_cam.z);
+        let rho2 = x * x + y * y;
+        let rho = rho2.sqrt();
+        let r2 = rho2 + z * z;
+        let r = r2.sqrt();
+        if r <= DEGENERATE_M {
+            return Err(EstimationError::NonFinite {
+                what: "range-azimuth-elevation: landmark at the camera centre (range 0)",
+                near: None,
+            });
+        }
+        if rho <= DEGENERATE_M {
+            return Err(EstimationError::NonFinite {
+                what: "range-azimuth-elevation: landmark on the camera's vertical axis (azimuth undefined)",
+                near: None,
+            });
+        }
+        let dz_dpcam = Matrix3::new(
+            x / r,
+            y / r,
+            z / r,
+            -y / rho2,
+            x / rho2,
+            0.0,
+            -x * z / (rho * r2),
+            -y * z / (rho * r2),
+            rho / r2,
+        );
+        let h_landmark = dz_dpcam * self.m;
+        let mut h_pose = Matrix3x4::zeros();
+        h_pose
+            .fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&(-h_landmark));
+        // ∂u/∂ψ = −e_z × u = (u_y, −u_x, 0).
+        let du_dpsi = Vector3::new(u.y, -u.x, 0.0);
+        h_pose
+            .fixed_view_mut::<3, 1>(0, 3)
+            .copy_from(&(dz_dpcam * (self.r_cam_heading * du_dpsi)));
+        Ok(RaeLinearization {
+            p_cam,
+            range_m: r,
+            rho_m: rho,
+            h_pose,
+            h_landmark,
+        })
+    }
+}
+
 /// Predicts the range, azimuth and elevation of `l_world` from the camera on `pose`, with
-/// Jacobians: `p_cam = R_body_camᵀ(R_world_bodyᵀ(l − p) − t_body_cam)`, `R_world_body` from the
-/// pose's yaw and its known roll and pitch.
+/// Jacobians (see [`RaeFrame`]).
 ///
 /// Fails (`NonFinite`, not NaN) when the landmark is at the camera centre or exactly on the
 /// camera's vertical axis, where azimuth and its derivative are undefined.
@@ -142,64 +244,17 @@ pub fn predict_range_azimuth_elevation(
     l_world: &Vector3<f64>,
     camera: &CameraExtrinsic,
 ) -> Result<RaePrediction, EstimationError> {
-    let r_tilt = pose.r_heading_body();
-    let (s, c) = pose.yaw_rad.sin_cos();
-    let rzt = Matrix3::new(c, s, 0.0, -s, c, 0.0, 0.0, 0.0, 1.0);
-    // Camera axes ← heading-frame axes.
-    let r_cam_heading: Matrix3<f64> =
-        camera.r_body_cam.matrix().transpose() * r_tilt.matrix().transpose();
-    let u = rzt * (l_world - pose.p_world);
-    let p_cam = r_cam_heading * u - camera.r_body_cam.matrix().transpose() * camera.t_body_cam;
-
-    let (x, y, z) = (p_cam.x, p_cam.y, p_cam.z);
-    let rho2 = x * x + y * y;
-    let rho = rho2.sqrt();
-    let r2 = rho2 + z * z;
-    let r = r2.sqrt();
-    if r <= DEGENERATE_M {
-        return Err(EstimationError::NonFinite {
-            what: "range-azimuth-elevation: landmark at the camera centre (range 0)",
-            near: None,
-        });
-    }
-    if rho <= DEGENERATE_M {
-        return Err(EstimationError::NonFinite {
-            what: "range-azimuth-elevation: landmark on the camera's vertical axis (azimuth undefined)",
-            near: None,
-        });
-    }
-    let zm = RangeAzEl {
-        range_m: r,
-        azimuth_rad: y.atan2(x),
-        elevation_rad: z.atan2(rho),
-    };
-    let dz_dpcam = Matrix3::new(
-        x / r,
-        y / r,
-        z / r,
-        -y / rho2,
-        x / rho2,
-        0.0,
-        -x * z / (rho * r2),
-        -y * z / (rho * r2),
-        rho / r2,
-    );
-    let m = r_cam_heading * rzt;
-    let h_landmark = dz_dpcam * m;
-    let mut h_pose = Matrix3x4::zeros();
-    h_pose
-        .fixed_view_mut::<3, 3>(0, 0)
-        .copy_from(&(-h_landmark));
-    // ∂u/∂ψ = −e_z × u = (u_y, −u_x, 0).
-    let du_dpsi = Vector3::new(u.y, -u.x, 0.0);
-    h_pose
-        .fixed_view_mut::<3, 1>(0, 3)
-        .copy_from(&(dz_dpcam * (r_cam_heading * du_dpsi)));
+    let lin = RaeFrame::new(pose, camera).linearize(l_world)?;
+    let p = lin.p_cam;
     Ok(RaePrediction {
-        z: zm,
-        p_cam,
-        h_pose,
-        h_landmark,
+        z: RangeAzEl {
+            range_m: lin.range_m,
+            azimuth_rad: p.y.atan2(p.x),
+            elevation_rad: p.z.atan2(lin.rho_m),
+        },
+        p_cam: p,
+        h_pose: lin.h_pose,
+        h_landmark: lin.h_landmark,
     })
 }
 
