@@ -87,9 +87,9 @@ pub struct SolveArgs {
     #[arg(long, value_enum, default_value = "local")]
     pub engine: EngineArg,
     /// Local engine: the solved region grows until the chi2 decrease still available outside
-    /// it is at most this fraction of chi2 (the smoother's default).
-    #[arg(long, value_name = "F", default_value_t = 1e-9)]
-    pub decrease_tolerance: f64,
+    /// it is at most this fraction of chi2 [default: the smoother's, 1e-9].
+    #[arg(long, value_name = "F")]
+    pub decrease_tolerance: Option<f64>,
     /// Gauge prior on the first pose at its initial value, this sigma on every tangent component.
     #[arg(long, value_name = "S")]
     pub prior_sigma: Option<f64>,
@@ -195,7 +195,9 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
                 EngineArg::Local => Engine::Local,
                 EngineArg::Refactor => Engine::Refactor,
             },
-            decrease_tolerance: args.decrease_tolerance,
+            decrease_tolerance: args
+                .decrease_tolerance
+                .unwrap_or(SmootherParams::default().decrease_tolerance),
             ..SmootherParams::default()
         },
     };

@@ -141,19 +141,7 @@ impl LosStore {
     /// The preserved LOS of `landmark`, evaluated at `estimate` (poses are `UavPose`, landmarks
     /// `Point3`). Fails if a stored key has no value of that type.
     pub fn preserved(&self, landmark: Key, estimate: &Values) -> Result<Vec<Los>, EstimationError> {
-        let poses = self.poses(landmark);
-        if poses.is_empty() {
-            return Ok(Vec::new());
-        }
-        let l = estimate.get::<Point3>(landmark)?.0;
-        poses
-            .iter()
-            .map(|&k| {
-                estimate
-                    .get::<UavPose>(k)
-                    .map(|x| Los::between(&x.p_world, &l))
-            })
-            .collect()
+        self.evaluate(landmark, estimate, Los::between)
     }
 
     /// [`Self::preserved`] as directions, without trigonometry (the γ pass's split test).
@@ -162,6 +150,16 @@ impl LosStore {
         landmark: Key,
         estimate: &Values,
     ) -> Result<Vec<LosDirection>, EstimationError> {
+        self.evaluate(landmark, estimate, LosDirection::between)
+    }
+
+    /// `between(pose position, landmark)` for every preserved pair of `landmark` at `estimate`.
+    fn evaluate<T>(
+        &self,
+        landmark: Key,
+        estimate: &Values,
+        between: impl Fn(&Vector3<f64>, &Vector3<f64>) -> T,
+    ) -> Result<Vec<T>, EstimationError> {
         let poses = self.poses(landmark);
         if poses.is_empty() {
             return Ok(Vec::new());
@@ -169,11 +167,7 @@ impl LosStore {
         let l = estimate.get::<Point3>(landmark)?.0;
         poses
             .iter()
-            .map(|&k| {
-                estimate
-                    .get::<UavPose>(k)
-                    .map(|x| LosDirection::between(&x.p_world, &l))
-            })
+            .map(|&k| estimate.get::<UavPose>(k).map(|x| between(&x.p_world, &l)))
             .collect()
     }
 }
