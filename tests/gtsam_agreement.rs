@@ -9,6 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::DMatrix;
+use sightline::estimation::smoother::SmootherParams;
 use sightline::estimation::solver::{Method, NoClock};
 use sightline::estimation::{Key, Variable};
 use sightline::io::pipeline::{InitMode, SolveOptions, SolveOutcome, solve_dataset};
@@ -160,6 +161,41 @@ fn incremental_reaches_batch_optimum(file: &str) {
         inc.chi2_final,
         batch.chi2_final
     );
+}
+
+/// Bounded updates (loose tolerance, a small region budget) leave the optimum behind during the
+/// run; the closing settle of `--incremental` still ends at GTSAM's optimum.
+fn bounded_incremental_reaches_reference(file: &str, stem: &str) {
+    let ds = Dataset::load(&data(file)).unwrap();
+    let options = SolveOptions {
+        method: Method::LevenbergMarquardt,
+        prior_sigma: Some(0.01),
+        incremental: true,
+        init: InitMode::File,
+        smoother: SmootherParams {
+            decrease_tolerance: 1e-4,
+            max_region_variables: Some(8),
+            ..SmootherParams::default()
+        },
+        ..SolveOptions::default()
+    };
+    let inc = solve_dataset(&ds, &options, &NoClock).unwrap();
+    let want = reference(stem)["lm"]["chi2_final"].as_f64().unwrap();
+    assert!(
+        relative(inc.chi2_final, want) < 1e-6,
+        "{file}: bounded incremental chi2 {} vs GTSAM {want}",
+        inc.chi2_final
+    );
+}
+
+#[test]
+fn bounded_incremental_w100_settles_at_the_reference() {
+    bounded_incremental_reaches_reference("w100.graph", "w100");
+}
+
+#[test]
+fn bounded_incremental_example_settles_at_the_reference() {
+    bounded_incremental_reaches_reference("example.graph", "example");
 }
 
 #[test]

@@ -87,9 +87,14 @@ pub struct SolveArgs {
     #[arg(long, value_enum, default_value = "local")]
     pub engine: EngineArg,
     /// Local engine: the solved region grows until the chi2 decrease still available outside
-    /// it is at most this fraction of chi2 [default: the smoother's, 1e-9].
+    /// it is at most this fraction of chi2 [default: the smoother's, 1e-9]. Looser is faster
+    /// per update; the run still ends at the batch optimum because it closes with a settle.
     #[arg(long, value_name = "F")]
     pub decrease_tolerance: Option<f64>,
+    /// Local engine: re-solve at most about N variables per update (bounded updates; what is
+    /// left waits for later updates or the closing settle).
+    #[arg(long, value_name = "N")]
+    pub max_region: Option<usize>,
     /// Gauge prior on the first pose at its initial value, this sigma on every tangent component.
     #[arg(long, value_name = "S")]
     pub prior_sigma: Option<f64>,
@@ -198,6 +203,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
             decrease_tolerance: args
                 .decrease_tolerance
                 .unwrap_or(SmootherParams::default().decrease_tolerance),
+            max_region_variables: args.max_region,
             ..SmootherParams::default()
         },
     };
@@ -276,6 +282,8 @@ struct Summary {
     step_ms_p99: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     step_ms_max: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    settle_ms: Option<f64>,
 }
 
 fn tangent_order(values: &Values, key: Key) -> &'static str {
@@ -327,6 +335,7 @@ impl Summary {
             step_ms_median: incremental.then(|| percentile(&step_ms, 0.5)),
             step_ms_p99: incremental.then(|| percentile(&step_ms, 0.99)),
             step_ms_max: incremental.then(|| step_ms.iter().copied().fold(0.0, f64::max)),
+            settle_ms: incremental.then_some(o.settle_s * 1e3),
         }
     }
 
@@ -368,6 +377,9 @@ impl Summary {
                 out,
                 "  update time: median {med:.3} ms, p99 {p99:.3} ms, max {max:.3} ms"
             )?;
+        }
+        if let Some(settle) = self.settle_ms {
+            writeln!(out, "  closing settle (whole graph): {settle:.3} ms")?;
         }
         if let (Some(key), Some(m), Some(order)) = (
             &self.marginal_key,

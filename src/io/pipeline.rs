@@ -107,6 +107,9 @@ pub struct SolveOutcome {
     pub report: Option<SolveReport>,
     /// Time of each `Smoother::update`, seconds (incremental runs only).
     pub step_s: Vec<f64>,
+    /// Time of the closing [`Smoother::settle`] after the last update, seconds (incremental
+    /// runs only): what bounded updates left to reach the batch optimum.
+    pub settle_s: f64,
     /// The requested marginal covariance, in the variable's tangent order.
     pub marginal: Option<(Key, DMatrix<f64>)>,
     /// Time to compute the marginal, seconds.
@@ -222,15 +225,16 @@ pub fn solve_dataset(
         stages: 0,
         report: None,
         step_s: Vec::new(),
+        settle_s: 0.0,
         marginal: None,
         marginal_time_s: 0.0,
     };
     if options.incremental {
-        let (values, step_s, iterations) =
-            run_incremental(ds, options.prior_sigma, &options.smoother, clock)?;
-        outcome.values = values;
-        outcome.step_s = step_s;
-        outcome.iterations = iterations;
+        let run = run_incremental(ds, options.prior_sigma, &options.smoother, clock)?;
+        outcome.values = run.values;
+        outcome.step_s = run.step_s;
+        outcome.settle_s = run.settle_s;
+        outcome.iterations = run.iterations;
     } else {
         let init = match options.init {
             InitMode::Auto if ds.file.derived_pose_count() > 0 => InitMode::Staged,
@@ -266,14 +270,14 @@ pub fn solve_dataset(
     Ok(outcome)
 }
 
-/// Feeds the dataset pose by pose through a [`Smoother`]; returns the estimate, the time of each
-/// update and the iterations summed over updates.
+/// Feeds the dataset pose by pose through a [`Smoother`], then settles it once (so the run ends
+/// at the batch optimum however loose the updates were); returns the estimate and the timings.
 pub fn run_incremental(
     ds: &Dataset,
     prior_sigma: Option<f64>,
     params: &SmootherParams,
     clock: &dyn Clock,
-) -> Result<(Values, Vec<f64>, usize), IoError> {
+) -> Result<IncrementalRun, IoError> {
     let mut smoother = Smoother::new(params.clone());
     let mut step_s = Vec::with_capacity(ds.poses.len());
     let mut iterations = 0;
@@ -298,7 +302,31 @@ pub fn run_incremental(
         step_s.push(clock.now_s() - t);
         iterations += report.iterations;
     }
-    Ok((smoother.estimate().clone(), step_s, iterations))
+    let t = clock.now_s();
+    let report = smoother
+        .settle()
+        .map_err(estimation("settling after the last incremental update"))?;
+    let settle_s = clock.now_s() - t;
+    iterations += report.iterations;
+    Ok(IncrementalRun {
+        values: smoother.estimate().clone(),
+        step_s,
+        settle_s,
+        iterations,
+    })
+}
+
+/// What [`run_incremental`] did.
+#[derive(Clone, Debug)]
+pub struct IncrementalRun {
+    /// The estimate after the closing settle.
+    pub values: Values,
+    /// Time of each update, seconds.
+    pub step_s: Vec<f64>,
+    /// Time of the closing [`Smoother::settle`], seconds.
+    pub settle_s: f64,
+    /// Gauss-Newton iterations, summed over updates and the settle.
+    pub iterations: usize,
 }
 
 /// The staged initialisation of the module docs; returns the values to start the final batch

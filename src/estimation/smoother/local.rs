@@ -96,7 +96,7 @@ const GROW_HOPS: usize = 4;
 const WHOLE_GRAPH_DIVISOR: usize = 2;
 
 /// Linearise in parallel above this many factors (below it the pool costs more than it saves).
-const PARALLEL_FACTORS: usize = 64;
+const PARALLEL_FACTORS: usize = 1024;
 
 /// At the end of a round, variables that moved more than this (tangent ∞-norm) from their
 /// linearisation point are relinearised. Below it a linear model's residual is off by the
@@ -312,8 +312,17 @@ impl LocalEngine {
         self.vars[v as usize].pending = value;
     }
 
-    /// Adds `seeds` and `hops` rings of their neighbours to the region marked with `epoch`.
-    fn expand(&mut self, seeds: &[u32], hops: usize, epoch: u32, region: &mut Vec<u32>) {
+    /// Adds `seeds` and `hops` rings of their neighbours to the region marked with `epoch`,
+    /// rings only while the region holds fewer than `limit` variables (seeds always join). A
+    /// variable's factors are walked newest first, so a ring cut short keeps the recent part.
+    fn expand(
+        &mut self,
+        seeds: &[u32],
+        hops: usize,
+        limit: usize,
+        epoch: u32,
+        region: &mut Vec<u32>,
+    ) {
         let mut frontier: Vec<u32> = Vec::new();
         for &v in seeds {
             if self.var_mark[v as usize] != epoch {
@@ -322,11 +331,14 @@ impl LocalEngine {
                 frontier.push(v);
             }
         }
-        for _ in 0..hops {
+        'rings: for _ in 0..hops {
             let mut next = Vec::new();
             for &v in &frontier {
-                for &f in &self.vars[v as usize].factors {
+                for &f in self.vars[v as usize].factors.iter().rev() {
                     for &n in &self.factor_vars[f as usize] {
+                        if region.len() >= limit {
+                            break 'rings;
+                        }
                         if self.var_mark[n as usize] != epoch {
                             self.var_mark[n as usize] = epoch;
                             region.push(n);
@@ -365,7 +377,14 @@ impl LocalEngine {
         let region_epoch = self.next_epoch();
         let mut hops = params.local_hops;
         let mut region = Vec::new();
-        self.expand(&seeds, hops, region_epoch, &mut region);
+        // Bounded updates spend at most half their budget on the neighbourhood of the new
+        // factors, so the rest can go to the largest remainders left by earlier updates.
+        let cap = params.max_region_variables.unwrap_or(usize::MAX).max(1);
+        self.expand(&seeds, hops, cap / 2, region_epoch, &mut region);
+        if cap < usize::MAX {
+            let top = self.largest_pending(cap.saturating_sub(region.len()), region_epoch);
+            self.expand(&top, 0, usize::MAX, region_epoch, &mut region);
+        }
         let mut report = LocalReport {
             iterations: 0,
             chi2_delta: 0.0,
@@ -392,7 +411,7 @@ impl LocalEngine {
             report.chi2_delta += round.chi2_delta;
             report.region_variables += region.len();
             let total = self.pending_decrease();
-            if total <= tolerance || region.len() >= self.vars.len() {
+            if total <= tolerance || region.len() >= self.vars.len() || region.len() >= cap {
                 return Ok(report);
             }
             // The largest remainders join the region until what stays out is half the tolerance.
@@ -419,14 +438,70 @@ impl LocalEngine {
             }
             hops = (hops * GROW_HOPS).max(1);
             // Region marks stay valid across rounds (same epoch), so growth only adds.
-            self.expand(&violators, hops, region_epoch, &mut region);
-            if region.len() * WHOLE_GRAPH_DIVISOR >= self.vars.len() {
+            violators.truncate(cap - region.len());
+            self.expand(&violators, hops, cap, region_epoch, &mut region);
+            if region.len() * WHOLE_GRAPH_DIVISOR >= self.vars.len() && self.vars.len() <= cap {
                 // A disturbance this wide (a loop closure) reaches the whole graph in a few more
                 // rounds; one round on everything costs less than those.
                 let all: Vec<u32> = (0..self.vars.len() as u32).collect();
-                self.expand(&all, 0, region_epoch, &mut region);
+                self.expand(&all, 0, usize::MAX, region_epoch, &mut region);
             }
         }
+    }
+
+    /// Up to `n` pending variables outside the region marked `epoch`, largest remainder first.
+    fn largest_pending(&self, n: usize, epoch: u32) -> Vec<u32> {
+        let mut by_size: Vec<(f64, u32)> = self
+            .pending
+            .iter()
+            .filter(|&&v| self.var_mark[v as usize] != epoch)
+            .filter_map(|&v| Some((self.vars[v as usize].pending.as_ref()?.decrease, v)))
+            .collect();
+        by_size.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        by_size.into_iter().take(n).map(|(_, v)| v).collect()
+    }
+
+    /// Gauss-Newton on every variable at once until a step would lower chi2 by less than
+    /// `relative_tolerance · chi2_total`; clears every pending remainder.
+    pub(crate) fn settle(
+        &mut self,
+        params: &SmootherParams,
+        factors: &[Box<dyn Factor>],
+        values: &mut Values,
+        chi2_total: f64,
+        relative_tolerance: f64,
+        undo: &mut Undo,
+    ) -> Result<LocalReport, EstimationError> {
+        let epoch = self.next_epoch();
+        let region: Vec<u32> = (0..self.vars.len() as u32).collect();
+        for &v in &region {
+            self.var_mark[v as usize] = epoch;
+        }
+        let mut report = LocalReport {
+            iterations: 0,
+            chi2_delta: 0.0,
+            relinearized: 0,
+            region_variables: 0,
+        };
+        if region.is_empty() {
+            return Ok(report);
+        }
+        let tolerance = relative_tolerance * chi2_total.max(1e-12);
+        let round = self.solve_region(
+            params,
+            factors,
+            values,
+            &region,
+            epoch,
+            factors.len(),
+            tolerance,
+            undo,
+        )?;
+        report.iterations = round.iterations;
+        report.relinearized = round.relinearized;
+        report.chi2_delta = round.chi2_delta;
+        report.region_variables = region.len();
+        Ok(report)
     }
 
     /// Linearises the factors `which` at the linearisation points of their variables.

@@ -29,6 +29,10 @@ use super::key::Key;
 use super::marginals::Marginals;
 use super::values::Values;
 
+/// [`Smoother::settle`] stops once a whole-graph Gauss-Newton step would lower chi2 by less than
+/// this fraction of it (a true Newton decrease, not the bookkept estimate).
+pub const SETTLE_TOLERANCE: f64 = 1e-10;
+
 /// Which linear-algebra engine the smoother runs (see the module documentation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Engine {
@@ -59,6 +63,12 @@ pub struct SmootherParams {
     /// moves more than this (tangent ∞-norm) from its linearisation point; until then its linear
     /// model stands in for it.
     pub relinearize_threshold: f64,
+    /// [`Engine::Local`]: bounded updates. `Some(n)`: an update re-solves at most about `n`
+    /// variables (the new ones and their neighbours first, then the largest remainders), and
+    /// whatever is left outside stays bookkept as pending until a later update reaches it or
+    /// [`Smoother::settle`] solves the whole graph. `None` (default): every update grows its
+    /// region until the remainder is within `decrease_tolerance`.
+    pub max_region_variables: Option<usize>,
 }
 
 impl Default for SmootherParams {
@@ -71,6 +81,7 @@ impl Default for SmootherParams {
             local_hops: 1,
             decrease_tolerance: 1e-9,
             relinearize_threshold: 1e-4,
+            max_region_variables: None,
         }
     }
 }
@@ -92,6 +103,10 @@ pub struct UpdateReport {
     pub relinearized_factors: usize,
     /// Variables whose elimination was recomputed, summed over iterations.
     pub reeliminated_variables: usize,
+    /// The bookkept chi2 decrease still available after the update (`Σ gᵀ D⁻¹ g` over pending
+    /// variables; 0 for [`Engine::Refactor`]). A block-diagonal estimate: it can underestimate a
+    /// loop-wide mode, so [`Smoother::settle`] is the way to be sure.
+    pub remainder_chi2: f64,
 }
 
 /// Position of each variable in the stacked tangent vector.
@@ -238,6 +253,7 @@ impl Smoother {
                 factors: self.factors.len(),
                 relinearized_factors: r.relinearized,
                 reeliminated_variables: r.region_variables,
+                remainder_chi2: self.local.pending_decrease(),
             }),
             Err(e) => {
                 for (k, v) in std::mem::take(&mut undo.values) {
@@ -247,6 +263,57 @@ impl Smoother {
                 Err(e)
             }
         }
+    }
+
+    /// Gauss-Newton on the whole graph until the step's predicted chi2 decrease is at most
+    /// [`SETTLE_TOLERANCE`] of chi2: the batch optimum, whatever bounded updates left pending.
+    /// With the default unbounded updates there is little left to do. On error the smoother is
+    /// left as it was.
+    pub fn settle(&mut self) -> Result<UpdateReport, EstimationError> {
+        let chi2_before = self.chi2;
+        let report = match self.params.engine {
+            Engine::Refactor => UpdateReport {
+                iterations: 0,
+                chi2_before,
+                chi2_after: chi2_before,
+                variables: self.values.len(),
+                factors: self.factors.len(),
+                relinearized_factors: 0,
+                reeliminated_variables: 0,
+                remainder_chi2: 0.0,
+            },
+            Engine::Local => {
+                let mut undo = local::Undo::default();
+                match self.local.settle(
+                    &self.params,
+                    &self.factors,
+                    &mut self.values,
+                    chi2_before,
+                    SETTLE_TOLERANCE,
+                    &mut undo,
+                ) {
+                    Ok(r) => UpdateReport {
+                        iterations: r.iterations,
+                        chi2_before,
+                        chi2_after: chi2_before + r.chi2_delta,
+                        variables: self.values.len(),
+                        factors: self.factors.len(),
+                        relinearized_factors: r.relinearized,
+                        reeliminated_variables: r.region_variables,
+                        remainder_chi2: self.local.pending_decrease(),
+                    },
+                    Err(e) => {
+                        for (k, v) in std::mem::take(&mut undo.values) {
+                            self.values.insert_variable(k, v);
+                        }
+                        self.local.restore(undo);
+                        return Err(e);
+                    }
+                }
+            }
+        };
+        self.chi2 = report.chi2_after;
+        Ok(report)
     }
 
     /// The current estimate.

@@ -228,6 +228,7 @@ impl RefactorEngine {
             factors: factors.len(),
             relinearized_factors: relinearized,
             reeliminated_variables: reeliminated,
+            remainder_chi2: 0.0,
         })
     }
 

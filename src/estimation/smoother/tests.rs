@@ -289,3 +289,75 @@ fn detached_marginals_match_the_smoothers_own() {
             .is_err()
     );
 }
+
+/// Bounded updates re-solve at most about `max_region_variables` variables, leave the rest
+/// pending, and `settle` then reaches the same optimum as a batch solve.
+#[test]
+fn bounded_updates_stay_small_and_settle_reaches_the_batch_optimum() {
+    let seq = OnlineSequence::generate(&small_params(70)).unwrap();
+    let cap = 12;
+    let mut s = Smoother::new(SmootherParams {
+        max_region_variables: Some(cap),
+        decrease_tolerance: 1e-12,
+        ..SmootherParams::default()
+    });
+    let mut all: Vec<Box<dyn Factor>> = Vec::new();
+    let mut start = Values::new();
+    let mut left_pending = false;
+    for step in &seq.steps {
+        let init = step.initial_values_from(s.estimate(), &seq.camera);
+        for (k, v) in init.iter() {
+            start.insert_variable(k, v.clone());
+        }
+        let new_vars = init.len();
+        all.extend(step.factors());
+        let report = s.update(step.factors(), init).unwrap();
+        // Seeds (the new variables and those the new factors touch) always join; beyond them
+        // a round stays within the budget, and there are at most a few rounds.
+        let seeds = new_vars + 2 + report.factors.min(20);
+        assert!(
+            report.reeliminated_variables <= 4 * (cap + seeds),
+            "step {}: {} variables re-solved with a budget of {cap}",
+            step.index,
+            report.reeliminated_variables
+        );
+        left_pending |= report.remainder_chi2 > 1e-12 * report.chi2_after;
+        // The reported chi2 is still that of the factors at the estimate.
+        let exact = total_chi2(&all, s.estimate()).unwrap();
+        assert!((s.chi2() - exact).abs() <= 1e-9 * exact + 1e-12);
+    }
+    assert!(
+        left_pending,
+        "a budget this small must leave remainders pending"
+    );
+    let (_, batch_chi2) = dense_batch(&all, &start);
+    let before = s.chi2();
+    assert!(
+        (before - batch_chi2) / batch_chi2 > 1e-9,
+        "bounded updates should not reach the optimum on their own ({before} vs {batch_chi2})"
+    );
+    let settled = s.settle().unwrap();
+    assert_eq!(settled.remainder_chi2, 0.0);
+    let rel = (s.chi2() - batch_chi2).abs() / batch_chi2;
+    assert!(
+        rel < 1e-9,
+        "settled {} vs batch {batch_chi2} (rel {rel:e})",
+        s.chi2()
+    );
+    let exact = total_chi2(&all, s.estimate()).unwrap();
+    assert!((s.chi2() - exact).abs() <= 1e-9 * exact);
+    // Settling again has nothing left to do.
+    let again = s.settle().unwrap();
+    assert!((again.chi2_after - again.chi2_before).abs() <= 1e-9 * exact);
+}
+
+/// `settle` after unbounded updates changes nothing that matters: they are at the optimum.
+#[test]
+fn settle_after_exact_updates_is_a_no_op() {
+    let seq = OnlineSequence::generate(&small_params(40)).unwrap();
+    let mut s = run(Engine::Local, &seq, 40);
+    let before = s.chi2();
+    let r = s.settle().unwrap();
+    assert!(r.chi2_after <= before * (1.0 + 1e-12));
+    assert!((before - r.chi2_after) / before < 1e-6);
+}
