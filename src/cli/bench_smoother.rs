@@ -43,7 +43,10 @@ range-azimuth-elevation observations each, a lap every 1,000 keyframes) fed thro
 Smoother::update: median and p99 update time over the 200 updates ending at keyframe 1,000 and \
 5,000 (and at the end of every lap), with the online chi2 against a batch Gauss-Newton solve of \
 the same graph at 1,000 keyframes and at the end (chi2_gap_rel = (online - batch) / batch). \
---online-keyframes shortens the run; the 5,000-keyframe figures are then absent. Peak memory is \
+After the last update one Smoother::settle runs, timed, and its distance from the batch \
+optimum is reported. --decrease-tolerance and --max-region give bounded updates (faster, a \
+bookkept remainder left pending). --online-keyframes shortens the run; the 5,000-keyframe \
+figures are then absent. Peak memory is \
 the process's VmHWM. Build with --release for meaningful figures.")]
 pub struct BenchSmootherArgs {
     /// Print one JSON object instead of the table.
@@ -66,6 +69,10 @@ pub struct BenchSmootherArgs {
     /// batch optimum, which the benchmark reports.
     #[arg(long, value_name = "F")]
     pub decrease_tolerance: Option<f64>,
+    /// Bounded online updates: re-solve at most about N variables per update (see
+    /// `SmootherParams::max_region_variables`). The run then ends with a settle, reported.
+    #[arg(long, value_name = "N")]
+    pub max_region: Option<usize>,
 }
 
 #[derive(serde::Serialize)]
@@ -108,6 +115,11 @@ struct OnlineRow {
     chi2_gap_rel_1000: f64,
     chi2_gap_rel_end: f64,
     decrease_tolerance: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    max_region_variables: Option<usize>,
+    /// One `Smoother::settle` after the last update: its time and where it ends.
+    settle_ms: f64,
+    chi2_gap_rel_settled: f64,
     total_s: f64,
     keyframes: usize,
     factors: usize,
@@ -252,6 +264,10 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             );
             smoother.decrease_tolerance = t;
         }
+        if let Some(m) = args.max_region {
+            anyhow::ensure!(m >= 1, "--max-region must be >= 1, got {m}");
+        }
+        smoother.max_region_variables = args.max_region;
         let decrease_tolerance = smoother.decrease_tolerance;
         let run =
             run_online(&params, smoother, &[1000, n], &mut clock).context("online sequence")?;
@@ -292,6 +308,14 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             chi2_gap_rel_1000: gap(1000),
             chi2_gap_rel_end: gap(n),
             decrease_tolerance,
+            max_region_variables: args.max_region,
+            settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
+            chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
+                (Some((_, chi2)), Some(c)) if c.keyframes == n => {
+                    (chi2 - c.chi2_batch) / c.chi2_batch
+                }
+                _ => f64::NAN,
+            },
             total_s,
             keyframes: run.step_s.len(),
             factors: run.factors,
@@ -374,8 +398,15 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
     if let Some(o) = &r.online {
         writeln!(
             out,
-            "online sequence ({} keyframes, {} factors, decrease tolerance {:e}, {:.1} s total, largest update {:.1} ms):",
-            o.keyframes, o.factors, o.decrease_tolerance, o.total_s, o.max_ms
+            "online sequence ({} keyframes, {} factors, decrease tolerance {:e}{}, {:.1} s total, largest update {:.1} ms):",
+            o.keyframes,
+            o.factors,
+            o.decrease_tolerance,
+            o.max_region_variables
+                .map(|m| format!(", at most ~{m} variables an update"))
+                .unwrap_or_default(),
+            o.total_s,
+            o.max_ms
         )?;
         writeln!(
             out,
@@ -393,6 +424,11 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
             out,
             "  chi2 above the batch optimum: {:.1e} relative at 1,000 keyframes, {:.1e} at {}",
             o.chi2_gap_rel_1000, o.chi2_gap_rel_end, o.keyframes
+        )?;
+        writeln!(
+            out,
+            "  then one settle (whole graph): {:.1} ms, ending {:.1e} relative above the batch optimum",
+            o.settle_ms, o.chi2_gap_rel_settled
         )?;
     }
     if let Some(m) = r.online.as_ref().and_then(|o| o.peak_rss_mb) {

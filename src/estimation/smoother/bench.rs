@@ -29,6 +29,9 @@ pub struct OnlineRun {
     /// At each requested checkpoint: the online chi2 and the batch optimum's, from a
     /// Gauss-Newton solve of the same graph started at the online estimate.
     pub checkpoints: Vec<Checkpoint>,
+    /// After the last update (when checkpoints were asked for): one [`Smoother::settle`], its
+    /// time (seconds, the injected clock) and the chi2 it ends at.
+    pub settle: Option<(f64, f64)>,
 }
 
 /// The online estimate against the batch optimum at one keyframe count.
@@ -115,6 +118,7 @@ pub fn run_online(
         variables: 0,
         factors: 0,
         checkpoints: Vec::new(),
+        settle: None,
     };
     let mut graph = Graph::new();
     for step in &seq.steps {
@@ -148,6 +152,12 @@ pub fn run_online(
                 chi2_batch: r.chi2_final,
             });
         }
+    }
+    if !checkpoints.is_empty() {
+        let t0 = clock();
+        let report = smoother.settle()?;
+        let t1 = clock();
+        run.settle = Some((t1 - t0, report.chi2_after));
     }
     Ok(run)
 }
