@@ -396,13 +396,18 @@ impl NormalEquations {
         pattern: &BlockPattern,
         factors: &[LinearFactor],
     ) -> Result<Self, EstimationError> {
-        let mut out = NormalEquations {
-            h: vec![0.0; pattern.nnz()],
-            rhs: vec![0.0; pattern.dim()],
-            b_squared: 0.0,
-        };
+        let mut out = Self::empty();
         out.reassemble(pattern, factors)?;
         Ok(out)
+    }
+
+    /// No equations yet (fill with [`Self::reassemble_from`]).
+    pub fn empty() -> Self {
+        NormalEquations {
+            h: Vec::new(),
+            rhs: Vec::new(),
+            b_squared: 0.0,
+        }
     }
 
     /// Re-assembles in place (no allocation when the pattern is unchanged).
@@ -411,10 +416,25 @@ impl NormalEquations {
         pattern: &BlockPattern,
         factors: &[LinearFactor],
     ) -> Result<(), EstimationError> {
-        if factors.len() != pattern.n_factors() {
+        self.reassemble_from(pattern, factors.len(), |f, jacobians| {
+            jacobians.extend(factors[f].jacobians.iter());
+            factors[f].b.as_slice()
+        })
+    }
+
+    /// Re-assembles in place from `n_factors` factors given by `factor(f, jacobians)`, which
+    /// pushes factor `f`'s Jacobian blocks (the pattern's keys, in order) and returns its
+    /// whitened residual. Lets a caller assemble from data it holds in its own layout without
+    /// building [`LinearFactor`]s.
+    pub fn reassemble_from<'s>(
+        &mut self,
+        pattern: &BlockPattern,
+        n_factors: usize,
+        mut factor: impl FnMut(usize, &mut Vec<&'s DMatrix<f64>>) -> &'s [f64],
+    ) -> Result<(), EstimationError> {
+        if n_factors != pattern.n_factors() {
             return Err(EstimationError::Invalid(format!(
-                "{} linear factors for a pattern built from {}",
-                factors.len(),
+                "{n_factors} linear factors for a pattern built from {}",
                 pattern.n_factors()
             )));
         }
@@ -424,17 +444,20 @@ impl NormalEquations {
         self.rhs.resize(pattern.dim(), 0.0);
         self.b_squared = 0.0;
         let layout = &pattern.layout;
-        for (f, lf) in factors.iter().enumerate() {
+        let mut jacobians: Vec<&'s DMatrix<f64>> = Vec::with_capacity(8);
+        for f in 0..n_factors {
+            jacobians.clear();
+            let b = factor(f, &mut jacobians);
             let blocks = &pattern.factor_blocks[f];
-            if lf.jacobians.len() != blocks.len() {
+            if jacobians.len() != blocks.len() {
                 return Err(EstimationError::Invalid(format!(
                     "linear factor {f} has {} Jacobian blocks for {} keys",
-                    lf.jacobians.len(),
+                    jacobians.len(),
                     blocks.len()
                 )));
             }
-            let m = lf.b.len();
-            for (p, (jac, &blk)) in lf.jacobians.iter().zip(blocks).enumerate() {
+            let m = b.len();
+            for (p, (jac, &blk)) in jacobians.iter().zip(blocks).enumerate() {
                 let d = layout.block_dim(blk as usize);
                 if jac.nrows() != m || jac.ncols() != d {
                     return Err(EstimationError::Invalid(format!(
@@ -444,9 +467,8 @@ impl NormalEquations {
                     )));
                 }
             }
-            let b = lf.b.as_slice();
             self.b_squared += b.iter().map(|v| v * v).sum::<f64>();
-            for (jac, &blk) in lf.jacobians.iter().zip(blocks) {
+            for (jac, &blk) in jacobians.iter().zip(blocks) {
                 let o = layout.offset(blk as usize);
                 let a = jac.as_slice();
                 for c in 0..jac.ncols() {
@@ -455,8 +477,8 @@ impl NormalEquations {
             }
             let (s0, s1) = pattern.factor_slot_range[f];
             for slot in &pattern.slots[s0 as usize..s1 as usize] {
-                let ja = &lf.jacobians[slot.a as usize];
-                let jb = &lf.jacobians[slot.b as usize];
+                let ja = jacobians[slot.a as usize];
+                let jb = jacobians[slot.b as usize];
                 let (aa, ab) = (ja.as_slice(), jb.as_slice());
                 let bj = blocks[slot.b as usize] as usize;
                 let (oj, dj) = (layout.offset(bj), layout.block_dim(bj));

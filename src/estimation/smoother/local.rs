@@ -132,16 +132,20 @@ pub(crate) struct LocalEngine {
 /// diagonal Hessian block.
 type SavedVar = (Variable, Option<Pending>, Option<DMatrix<f64>>);
 
-/// What an update changed, to restore if it fails.
+/// What an update changed, to restore if it fails. The factor logs hold every overwritten
+/// entry in order, so restoring them backwards leaves each at its oldest value (no lookups, and
+/// a factor's cache entry is logged only when it is replaced, not whenever its chi2 changes).
 #[derive(Debug, Default)]
 pub(crate) struct Undo {
     pub values: BTreeMap<Key, Variable>,
     vars: BTreeMap<u32, SavedVar>,
-    cache: BTreeMap<usize, (Option<Cached>, f64)>,
+    cache: Vec<(usize, Option<Cached>)>,
+    chi2: Vec<(usize, f64)>,
 }
 
 /// One round's working set: the region, its factors, every variable those factors touch with
-/// its offset `x ⊖ θ`, and the restricted linear factors.
+/// its offset `x ⊖ θ`, and each factor's model residual. Per-factor lists are flat, indexed by
+/// factor position through the `*_start` arrays; Jacobians are read from the cache in place.
 struct Round {
     /// Region variables, in index order.
     region: Vec<u32>,
@@ -150,12 +154,49 @@ struct Round {
     /// Every variable of those factors (region first, then boundary), and their offsets.
     touched: Vec<u32>,
     offset: Vec<DVector<f64>>,
-    /// Per factor position: the touched-slot of each of its variables.
-    slots: Vec<Vec<u32>>,
-    /// Per factor position: the restricted linear factor, `b` the model residual at `x`.
-    restricted: Vec<LinearFactor>,
+    /// Touched-slot of each variable of each factor (`slot_start[pos]..slot_start[pos + 1]`).
+    slots: Vec<u32>,
+    slot_start: Vec<usize>,
+    /// The region keys of each factor, in the factor's order (same positions as `slot_start`
+    /// would give, restricted to the region: `key_start`).
+    region_keys: Vec<Key>,
+    key_start: Vec<usize>,
+    /// The model residual `b + Σ J_k (x_k ⊖ θ_k)` of each factor (`b_start`).
+    b: Vec<f64>,
+    b_start: Vec<usize>,
     /// Per factor position: chi2 of the model at `x`.
     chi2: Vec<f64>,
+}
+
+impl Round {
+    fn slots_of(&self, pos: usize) -> &[u32] {
+        &self.slots[self.slot_start[pos]..self.slot_start[pos + 1]]
+    }
+
+    fn b_of(&self, pos: usize) -> &[f64] {
+        &self.b[self.b_start[pos]..self.b_start[pos + 1]]
+    }
+}
+
+/// `y += A x` for a column-major `A` (no allocation, any sizes that agree).
+fn gemv_acc(y: &mut [f64], a: &DMatrix<f64>, x: &[f64]) {
+    let m = a.nrows();
+    for (c, &xc) in x.iter().enumerate().take(a.ncols()) {
+        if xc != 0.0 {
+            for (yr, ar) in y.iter_mut().zip(&a.as_slice()[c * m..(c + 1) * m]) {
+                *yr += ar * xc;
+            }
+        }
+    }
+}
+
+/// `g += Aᵀ r` for a column-major `A`.
+fn gemv_tr_acc(g: &mut DVector<f64>, a: &DMatrix<f64>, r: &[f64]) {
+    let m = a.nrows();
+    for c in 0..a.ncols() {
+        let col = &a.as_slice()[c * m..(c + 1) * m];
+        g[c] += col.iter().zip(r).map(|(x, y)| x * y).sum::<f64>();
+    }
 }
 
 /// What one region solve did.
@@ -274,9 +315,13 @@ impl LocalEngine {
                 var.pending = pending;
             }
         }
-        for (i, (c, chi2)) in undo.cache {
+        for (i, c) in undo.cache.into_iter().rev() {
             if i < self.cache.len() {
                 self.cache[i] = c;
+            }
+        }
+        for (i, chi2) in undo.chi2.into_iter().rev() {
+            if i < self.chi2_now.len() {
                 self.chi2_now[i] = chi2;
             }
         }
@@ -523,7 +568,7 @@ impl LocalEngine {
         };
         for (&i, c) in which.iter().zip(fresh) {
             let old = self.cache[i].replace(c);
-            undo.cache.entry(i).or_insert((old, self.chi2_now[i]));
+            undo.cache.push((i, old));
         }
         Ok(())
     }
@@ -567,21 +612,6 @@ impl LocalEngine {
         }
         stale.sort_unstable();
         self.linearize(factors, &stale, undo)?;
-        // Restricted Jacobians of the relinearised factors (their marks are this epoch).
-        for (pos, &i) in round.fidx.iter().enumerate() {
-            if self.factor_mark[i] != epoch {
-                continue;
-            }
-            let c = self.cache[i].as_ref().expect("just linearised");
-            let r = &mut round.restricted[pos];
-            let mut next = 0;
-            for (&slot, j) in round.slots[pos].iter().zip(&c.linear.jacobians) {
-                if (slot as usize) < round.region.len() {
-                    r.jacobians[next].copy_from(j);
-                    next += 1;
-                }
-            }
-        }
         Ok(stale.len())
     }
 
@@ -591,20 +621,22 @@ impl LocalEngine {
             let c = self.cache[round.fidx[pos]]
                 .as_ref()
                 .expect("region factors are linearised");
-            let b = &mut round.restricted[pos].b;
-            b.copy_from(&c.linear.b);
+            let (b0, b1) = (round.b_start[pos], round.b_start[pos + 1]);
+            let (s0, s1) = (round.slot_start[pos], round.slot_start[pos + 1]);
+            let b = &mut round.b[b0..b1];
+            b.copy_from_slice(c.linear.b.as_slice());
             let mut moved = false;
-            for (&slot, j) in round.slots[pos].iter().zip(&c.linear.jacobians) {
+            for (&slot, j) in round.slots[s0..s1].iter().zip(&c.linear.jacobians) {
                 let d = &round.offset[slot as usize];
                 if d.amax() > 0.0 {
-                    b.gemv(1.0, j, d, 1.0);
+                    gemv_acc(b, j, d.as_slice());
                     moved = true;
                 }
             }
             // The factor's chi2 at θ plus the model's change (the same as ‖b‖² without a robust
             // kernel; the reweighted quadratic's change with one).
             round.chi2[pos] = if moved {
-                c.chi2 + b.norm_squared() - c.linear.b.norm_squared()
+                c.chi2 + b.iter().map(|v| v * v).sum::<f64>() - c.linear.b.norm_squared()
             } else {
                 c.chi2
             };
@@ -629,14 +661,14 @@ impl LocalEngine {
             let c = self.cache[i]
                 .as_ref()
                 .expect("region factors are linearised");
-            let r = &round.restricted[pos].b;
-            for (&slot, j) in round.slots[pos].iter().zip(&c.linear.jacobians) {
+            let r = round.b_of(pos);
+            for (&slot, j) in round.slots_of(pos).iter().zip(&c.linear.jacobians) {
                 let slot = slot as usize;
                 if slot < nr {
                     continue;
                 }
                 let e = &mut out[slot - nr];
-                e.0.gemv_tr(1.0, j, r, 1.0);
+                gemv_tr_acc(&mut e.0, j, r);
                 e.1.gemm_tr(1.0, j, j, 1.0);
             }
         }
@@ -699,45 +731,64 @@ impl LocalEngine {
             .iter()
             .map(|&v| self.offset_of(v, values))
             .collect::<Result<Vec<_>, _>>()?;
-        let slots: Vec<Vec<u32>> = fidx
-            .iter()
-            .map(|&i| {
-                self.factor_vars[i]
-                    .iter()
-                    .map(|&v| self.var_slot[v as usize])
-                    .collect()
-            })
-            .collect();
-        let mut restricted = Vec::with_capacity(fidx.len());
-        for (pos, &i) in fidx.iter().enumerate() {
+        let n = fidx.len();
+        let mut slots = Vec::new();
+        let mut slot_start = Vec::with_capacity(n + 1);
+        let mut region_keys = Vec::new();
+        let mut key_start = Vec::with_capacity(n + 1);
+        let mut b_start = Vec::with_capacity(n + 1);
+        let mut b_len = 0;
+        for &i in &fidx {
+            slot_start.push(slots.len());
+            key_start.push(region_keys.len());
+            b_start.push(b_len);
             let c = self.cache[i].as_ref().expect("linearised above");
-            let mut keys = Vec::with_capacity(slots[pos].len());
-            let mut jacobians = Vec::with_capacity(slots[pos].len());
-            for ((&slot, k), j) in slots[pos]
-                .iter()
-                .zip(&c.linear.keys)
-                .zip(&c.linear.jacobians)
-            {
+            b_len += c.linear.b.len();
+            for (&v, k) in self.factor_vars[i].iter().zip(&c.linear.keys) {
+                let slot = self.var_slot[v as usize];
+                slots.push(slot);
                 if (slot as usize) < region.len() {
-                    keys.push(*k);
-                    jacobians.push(j.clone());
+                    region_keys.push(*k);
                 }
             }
-            restricted.push(LinearFactor {
-                keys,
-                b: c.linear.b.clone(),
-                jacobians,
-            });
         }
-        let n = fidx.len();
+        slot_start.push(slots.len());
+        key_start.push(region_keys.len());
+        b_start.push(b_len);
         Ok(Round {
             region: region.to_vec(),
             fidx,
             touched,
             offset,
             slots,
-            restricted,
+            slot_start,
+            region_keys,
+            key_start,
+            b: vec![0.0; b_len],
+            b_start,
             chi2: vec![0.0; n],
+        })
+    }
+
+    /// The region's normal equations from the cached Jacobians of its variables and the model
+    /// residuals of the round.
+    fn assemble(
+        &self,
+        ne: &mut NormalEquations,
+        system: &LinearSystem,
+        round: &Round,
+    ) -> Result<(), EstimationError> {
+        let nr = round.region.len();
+        ne.reassemble_from(&system.pattern, round.fidx.len(), |pos, jacobians| {
+            let c = self.cache[round.fidx[pos]]
+                .as_ref()
+                .expect("region factors are linearised");
+            for (&slot, j) in round.slots_of(pos).iter().zip(&c.linear.jacobians) {
+                if (slot as usize) < nr {
+                    jacobians.push(j);
+                }
+            }
+            round.b_of(pos)
         })
     }
 
@@ -775,7 +826,9 @@ impl LocalEngine {
             .sum();
         let first = self.boundary_terms(&round, fresh_from);
 
-        let key_lists: Vec<&[Key]> = round.restricted.iter().map(|f| f.keys.as_slice()).collect();
+        let key_lists: Vec<&[Key]> = (0..round.fidx.len())
+            .map(|pos| &round.region_keys[round.key_start[pos]..round.key_start[pos + 1]])
+            .collect();
         let mut system = LinearSystem::new(&key_lists, values, OrderingMethod::BlockAmd, &[])?;
         let layout = system.pattern.layout().clone();
         // A region variable no factor constrains makes the system singular at that variable.
@@ -800,7 +853,8 @@ impl LocalEngine {
             }
         }
         let mut chi2: f64 = round.chi2.iter().sum();
-        let mut ne = NormalEquations::assemble(&system.pattern, &round.restricted)?;
+        let mut ne = NormalEquations::empty();
+        self.assemble(&mut ne, &system, &round)?;
         let mut factored = false;
         while report.iterations < params.max_iterations {
             if !factored {
@@ -872,7 +926,7 @@ impl LocalEngine {
             };
             let decrease = chi2 - c;
             chi2 = c;
-            ne.reassemble(&system.pattern, &round.restricted)?;
+            self.assemble(&mut ne, &system, &round)?;
             factored = factored && relinearized == 0;
             if decrease.abs() <= params.relative_chi2_tolerance * chi2.max(1e-300) {
                 break;
@@ -883,9 +937,7 @@ impl LocalEngine {
             self.relinearize_moved(factors, values, &mut round, EXACT_THRESHOLD, undo)?;
         self.update_model(&mut round);
         for (pos, &i) in round.fidx.iter().enumerate() {
-            undo.cache
-                .entry(i)
-                .or_insert_with(|| (self.cache[i].clone(), self.chi2_now[i]));
+            undo.chi2.push((i, self.chi2_now[i]));
             self.chi2_now[i] = round.chi2[pos];
         }
         report.chi2_delta = round.chi2.iter().sum::<f64>() - chi2_start;
@@ -899,7 +951,7 @@ impl LocalEngine {
             let c = self.cache[i]
                 .as_ref()
                 .expect("region factors are linearised");
-            for (&slot, j) in round.slots[pos].iter().zip(&c.linear.jacobians) {
+            for (&slot, j) in round.slots_of(pos).iter().zip(&c.linear.jacobians) {
                 let slot = slot as usize;
                 if slot < nr {
                     let d = j.ncols();
