@@ -41,6 +41,28 @@ pub struct BlockLayout {
 }
 
 impl BlockLayout {
+    /// A layout placing `keys` in the given order with the given dimensions.
+    pub fn from_dims(keys: &[Key], dims: &[usize]) -> Result<Self, EstimationError> {
+        let mut offsets = Vec::with_capacity(keys.len() + 1);
+        let mut index = BTreeMap::new();
+        let mut off = 0;
+        for (b, (&k, &d)) in keys.iter().zip(dims).enumerate() {
+            if index.insert(k, b).is_some() {
+                return Err(EstimationError::Invalid(format!(
+                    "key {k} appears twice in a variable ordering"
+                )));
+            }
+            offsets.push(off);
+            off += d;
+        }
+        offsets.push(off);
+        Ok(BlockLayout {
+            keys: keys.to_vec(),
+            offsets,
+            index,
+        })
+    }
+
     /// A layout placing `keys` in the given order, with dimensions taken from `values`.
     pub fn new(keys: &[Key], values: &Values) -> Result<Self, EstimationError> {
         let mut offsets = Vec::with_capacity(keys.len() + 1);
@@ -165,20 +187,37 @@ pub fn block_amd_order<'a>(
         }
     }
     let m = free.len();
-    let mut adj: Vec<Vec<usize>> = vec![Vec::new(); m];
     let mut blocks = Vec::new();
+    let mut start = vec![0];
     for ks in factor_keys {
-        blocks.clear();
         for k in ks {
             let &i = pos.get(k).ok_or(EstimationError::MissingKey(*k))?;
             if !is_last[i] {
-                blocks.push(free_index[i]);
+                blocks.push(free_index[i] as u32);
             }
         }
-        for &a in &blocks {
-            for &b in &blocks {
+        start.push(blocks.len());
+    }
+    let perm = amd_block_order(m, &blocks, &start)?;
+    let mut order: Vec<Key> = perm.iter().map(|&p| keys[free[p]]).collect();
+    order.extend_from_slice(last);
+    Ok(order)
+}
+
+/// AMD on the graph of `m` blocks whose cliques are the factors' block lists (flat, factor `f`
+/// at `start[f]..start[f + 1]`): the elimination order, position → block. Deterministic.
+pub fn amd_block_order(
+    m: usize,
+    blocks: &[u32],
+    start: &[usize],
+) -> Result<Vec<usize>, EstimationError> {
+    let mut adj: Vec<Vec<usize>> = vec![Vec::new(); m];
+    for w in start.windows(2) {
+        let fb = &blocks[w[0]..w[1]];
+        for &a in fb {
+            for &b in fb {
                 if a != b {
-                    adj[a].push(b);
+                    adj[a as usize].push(b as usize);
                 }
             }
         }
@@ -207,9 +246,7 @@ pub fn block_amd_order<'a>(
         )
         .map_err(|e| EstimationError::Invalid(format!("AMD ordering failed: {e:?}")))?;
     }
-    let mut order: Vec<Key> = perm.iter().map(|&p| keys[free[p]]).collect();
-    order.extend_from_slice(last);
-    Ok(order)
+    Ok(perm)
 }
 
 /// Where an off-diagonal or diagonal block of one factor lands in the CSC values.
@@ -233,8 +270,9 @@ pub struct BlockPattern {
     layout: BlockLayout,
     col_ptr: Vec<usize>,
     row_idx: Vec<usize>,
-    /// Per factor: block of each key position.
-    factor_blocks: Vec<Vec<u32>>,
+    /// Block of each key position of each factor (`factor_block_start[f]..[f + 1]`).
+    factor_blocks: Vec<u32>,
+    factor_block_start: Vec<usize>,
     /// Per factor: its range in `slots`.
     factor_slot_range: Vec<(u32, u32)>,
     slots: Vec<PairSlot>,
@@ -246,23 +284,33 @@ impl BlockPattern {
         layout: BlockLayout,
         factor_keys: impl IntoIterator<Item = &'a [Key]>,
     ) -> Result<Self, EstimationError> {
-        let nb = layout.n_blocks();
-        let mut factor_blocks: Vec<Vec<u32>> = Vec::new();
-        let mut below: Vec<Vec<u32>> = vec![Vec::new(); nb];
+        let mut blocks = Vec::new();
+        let mut start = vec![0];
         for ks in factor_keys {
-            let mut fb = Vec::with_capacity(ks.len());
             for k in ks {
                 let b = layout.block_of(*k).ok_or(EstimationError::MissingKey(*k))?;
-                fb.push(b as u32);
+                blocks.push(b as u32);
             }
-            for &i in &fb {
-                for &j in &fb {
+            start.push(blocks.len());
+        }
+        Ok(Self::from_blocks(layout, blocks, start))
+    }
+
+    /// The same from each factor's blocks in `layout` given directly (flat, factor `f` at
+    /// `start[f]..start[f + 1]`; every block index below `layout.n_blocks()`), for callers that
+    /// index their variables densely and need no key lookups.
+    pub fn from_blocks(layout: BlockLayout, blocks: Vec<u32>, start: Vec<usize>) -> Self {
+        let nb = layout.n_blocks();
+        let mut below: Vec<Vec<u32>> = vec![Vec::new(); nb];
+        for w in start.windows(2) {
+            let fb = &blocks[w[0]..w[1]];
+            for &i in fb {
+                for &j in fb {
                     if i > j {
                         below[j as usize].push(i);
                     }
                 }
             }
-            factor_blocks.push(fb);
         }
         // Per block column: sorted distinct row blocks below the diagonal, with their offset
         // inside each scalar column (after the lower part of the diagonal block).
@@ -282,11 +330,11 @@ impl BlockPattern {
         let mut col_ptr = Vec::with_capacity(n + 1);
         let mut row_idx = Vec::new();
         col_ptr.push(0);
-        for (j, blocks) in col_blocks.iter().enumerate() {
+        for (j, cb) in col_blocks.iter().enumerate() {
             let (oj, dj) = (layout.offset(j), layout.block_dim(j));
             for c in 0..dj {
                 row_idx.extend(oj + c..oj + dj);
-                for &(i, _) in blocks {
+                for &(i, _) in cb {
                     let oi = layout.offset(i as usize);
                     row_idx.extend(oi..oi + layout.block_dim(i as usize));
                 }
@@ -294,9 +342,10 @@ impl BlockPattern {
             }
         }
         let mut slots = Vec::new();
-        let mut factor_slot_range = Vec::with_capacity(factor_blocks.len());
-        for fb in &factor_blocks {
-            let start = slots.len() as u32;
+        let mut factor_slot_range = Vec::with_capacity(start.len().saturating_sub(1));
+        for w in start.windows(2) {
+            let fb = &blocks[w[0]..w[1]];
+            let first = slots.len() as u32;
             for (a, &i) in fb.iter().enumerate() {
                 for (b, &j) in fb.iter().enumerate() {
                     let base = if i == j {
@@ -315,16 +364,21 @@ impl BlockPattern {
                     });
                 }
             }
-            factor_slot_range.push((start, slots.len() as u32));
+            factor_slot_range.push((first, slots.len() as u32));
         }
-        Ok(BlockPattern {
+        BlockPattern {
             layout,
             col_ptr,
             row_idx,
-            factor_blocks,
+            factor_blocks: blocks,
+            factor_block_start: start,
             factor_slot_range,
             slots,
-        })
+        }
+    }
+
+    fn blocks_of(&self, f: usize) -> &[u32] {
+        &self.factor_blocks[self.factor_block_start[f]..self.factor_block_start[f + 1]]
     }
 
     /// The layout the pattern was built for.
@@ -344,7 +398,7 @@ impl BlockPattern {
 
     /// Number of factors the pattern was built for.
     pub fn n_factors(&self) -> usize {
-        self.factor_blocks.len()
+        self.factor_block_start.len().saturating_sub(1)
     }
 
     /// The CSC column pointers.
@@ -448,7 +502,7 @@ impl NormalEquations {
         for f in 0..n_factors {
             jacobians.clear();
             let b = factor(f, &mut jacobians);
-            let blocks = &pattern.factor_blocks[f];
+            let blocks = pattern.blocks_of(f);
             if jacobians.len() != blocks.len() {
                 return Err(EstimationError::Invalid(format!(
                     "linear factor {f} has {} Jacobian blocks for {} keys",
@@ -523,7 +577,7 @@ pub fn linearized_chi2(pattern: &BlockPattern, factors: &[LinearFactor], delta: 
         r.clear();
         r.extend_from_slice(lf.b.as_slice());
         let m = r.len();
-        for (jac, &blk) in lf.jacobians.iter().zip(&pattern.factor_blocks[f]) {
+        for (jac, &blk) in lf.jacobians.iter().zip(pattern.blocks_of(f)) {
             let o = layout.offset(blk as usize);
             let a = jac.as_slice();
             for c in 0..jac.ncols() {
@@ -825,6 +879,31 @@ impl LinearSystem {
         let (pattern, scalar) = Self::pattern_for(factor_keys, values, method, last)?;
         let cholesky = SparseCholesky::analyze_with(&pattern, scalar, variant_for(scalar))?;
         Ok(LinearSystem { pattern, cholesky })
+    }
+
+    /// Orders `keys` (block `i` is `keys[i]`, of dimension `dims[i]`) by AMD on the factors'
+    /// block lists (flat, factor `f` at `start[f]..start[f + 1]`), builds the pattern with no key
+    /// lookups and runs the symbolic analysis. Returns the system and the order (layout block →
+    /// input block).
+    pub fn from_blocks(
+        keys: &[Key],
+        dims: &[usize],
+        blocks: &[u32],
+        start: Vec<usize>,
+    ) -> Result<(Self, Vec<usize>), EstimationError> {
+        let order = amd_block_order(keys.len(), blocks, &start)?;
+        let mut position = vec![0u32; keys.len()];
+        for (p, &b) in order.iter().enumerate() {
+            position[b] = p as u32;
+        }
+        let ordered_keys: Vec<Key> = order.iter().map(|&b| keys[b]).collect();
+        let ordered_dims: Vec<usize> = order.iter().map(|&b| dims[b]).collect();
+        let layout = BlockLayout::from_dims(&ordered_keys, &ordered_dims)?;
+        let mapped: Vec<u32> = blocks.iter().map(|&b| position[b as usize]).collect();
+        let pattern = BlockPattern::from_blocks(layout, mapped, start);
+        let scalar = ScalarOrdering::Identity;
+        let cholesky = SparseCholesky::analyze_with(&pattern, scalar, variant_for(scalar))?;
+        Ok((LinearSystem { pattern, cholesky }, order))
     }
 
     /// Re-targets the system at a (possibly changed) factor list. The symbolic analysis is kept

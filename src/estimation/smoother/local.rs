@@ -39,7 +39,7 @@ use super::SmootherParams;
 use crate::estimation::error::EstimationError;
 use crate::estimation::factor::{Factor, LinearFactor};
 use crate::estimation::key::Key;
-use crate::estimation::linear::{LinearSystem, NormalEquations, OrderingMethod};
+use crate::estimation::linear::{LinearSystem, NormalEquations};
 use crate::estimation::values::{Values, Variable};
 
 /// What one local optimisation did.
@@ -157,10 +157,6 @@ struct Round {
     /// Touched-slot of each variable of each factor (`slot_start[pos]..slot_start[pos + 1]`).
     slots: Vec<u32>,
     slot_start: Vec<usize>,
-    /// The region keys of each factor, in the factor's order (same positions as `slot_start`
-    /// would give, restricted to the region: `key_start`).
-    region_keys: Vec<Key>,
-    key_start: Vec<usize>,
     /// The model residual `b + Σ J_k (x_k ⊖ θ_k)` of each factor (`b_start`).
     b: Vec<f64>,
     b_start: Vec<usize>,
@@ -734,26 +730,20 @@ impl LocalEngine {
         let n = fidx.len();
         let mut slots = Vec::new();
         let mut slot_start = Vec::with_capacity(n + 1);
-        let mut region_keys = Vec::new();
-        let mut key_start = Vec::with_capacity(n + 1);
         let mut b_start = Vec::with_capacity(n + 1);
         let mut b_len = 0;
         for &i in &fidx {
             slot_start.push(slots.len());
-            key_start.push(region_keys.len());
             b_start.push(b_len);
             let c = self.cache[i].as_ref().expect("linearised above");
             b_len += c.linear.b.len();
-            for (&v, k) in self.factor_vars[i].iter().zip(&c.linear.keys) {
-                let slot = self.var_slot[v as usize];
-                slots.push(slot);
-                if (slot as usize) < region.len() {
-                    region_keys.push(*k);
-                }
-            }
+            slots.extend(
+                self.factor_vars[i]
+                    .iter()
+                    .map(|&v| self.var_slot[v as usize]),
+            );
         }
         slot_start.push(slots.len());
-        key_start.push(region_keys.len());
         b_start.push(b_len);
         Ok(Round {
             region: region.to_vec(),
@@ -762,8 +752,6 @@ impl LocalEngine {
             offset,
             slots,
             slot_start,
-            region_keys,
-            key_start,
             b: vec![0.0; b_len],
             b_start,
             chi2: vec![0.0; n],
@@ -826,26 +814,35 @@ impl LocalEngine {
             .sum();
         let first = self.boundary_terms(&round, fresh_from);
 
-        let key_lists: Vec<&[Key]> = (0..round.fidx.len())
-            .map(|pos| &round.region_keys[round.key_start[pos]..round.key_start[pos + 1]])
-            .collect();
-        let mut system = LinearSystem::new(&key_lists, values, OrderingMethod::BlockAmd, &[])?;
-        let layout = system.pattern.layout().clone();
+        // The region's blocks of each factor, in the order `assemble` pushes their Jacobians.
+        let nr = region.len();
+        let mut blocks = Vec::with_capacity(round.slots.len());
+        let mut start = Vec::with_capacity(round.fidx.len() + 1);
+        start.push(0);
+        let mut constrained = vec![false; nr];
+        for pos in 0..round.fidx.len() {
+            for &slot in round.slots_of(pos) {
+                if (slot as usize) < nr {
+                    blocks.push(slot);
+                    constrained[slot as usize] = true;
+                }
+            }
+            start.push(blocks.len());
+        }
         // A region variable no factor constrains makes the system singular at that variable.
-        if let Some(&v) = region
-            .iter()
-            .find(|&&v| layout.block_of(self.vars[v as usize].key).is_none())
-        {
+        if let Some(s) = constrained.iter().position(|c| !c) {
             return Err(EstimationError::NotPositiveDefinite {
-                near: Some(self.vars[v as usize].key),
+                near: Some(self.vars[region[s] as usize].key),
             });
         }
-        // Region slot of each layout block.
-        let block_slot: Vec<usize> = layout
-            .keys()
+        let keys: Vec<Key> = region.iter().map(|&v| self.vars[v as usize].key).collect();
+        let dims: Vec<usize> = region
             .iter()
-            .map(|k| self.var_slot[self.index[k] as usize] as usize)
+            .map(|&v| self.vars[v as usize].theta.dim())
             .collect();
+        // `block_slot`: the region slot of each layout block.
+        let (mut system, block_slot) = LinearSystem::from_blocks(&keys, &dims, &blocks, start)?;
+        let layout = system.pattern.layout().clone();
         for &v in region {
             let k = self.vars[v as usize].key;
             if let Some(x) = values.variable(k) {
