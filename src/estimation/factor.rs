@@ -327,6 +327,11 @@ impl Graph {
         self.factors.iter().map(|f| f.chi2(values)).sum()
     }
 
+    /// A graph of these factors, in this order.
+    pub fn from_factors(factors: Vec<Box<dyn Factor>>) -> Self {
+        Graph { factors }
+    }
+
     /// Moves the factors out (for handing a batch to an incremental smoother).
     pub fn into_factors(self) -> Vec<Box<dyn Factor>> {
         self.factors

@@ -48,6 +48,8 @@ pub(crate) struct LocalReport {
     pub chi2_delta: f64,
     pub relinearized: usize,
     pub region_variables: usize,
+    /// [`LocalEngine::settle`] only: whether Gauss-Newton converged (rather than stalled).
+    pub converged: bool,
 }
 
 /// The gradient left on a variable outside the regions solved so far.
@@ -200,6 +202,9 @@ struct RoundReport {
     iterations: usize,
     relinearized: usize,
     chi2_delta: f64,
+    /// The last Gauss-Newton step's predicted decrease was within the tolerance (not a stall:
+    /// a failed line search or the iteration limit).
+    converged: bool,
 }
 
 impl LocalEngine {
@@ -431,6 +436,7 @@ impl LocalEngine {
             chi2_delta: 0.0,
             relinearized: 0,
             region_variables: 0,
+            converged: false,
         };
         let mut fresh_from = first_new;
         loop {
@@ -523,6 +529,7 @@ impl LocalEngine {
             chi2_delta: 0.0,
             relinearized: 0,
             region_variables: 0,
+            converged: false,
         };
         if region.is_empty() {
             return Ok(report);
@@ -542,7 +549,42 @@ impl LocalEngine {
         report.relinearized = round.relinearized;
         report.chi2_delta = round.chi2_delta;
         report.region_variables = region.len();
+        report.converged = round.converged;
         Ok(report)
+    }
+
+    /// Takes `values` as the new linearisation point of every variable: every factor is
+    /// relinearised there and nothing is pending (after an outside solver moved everything).
+    /// Returns the chi2 at `values`.
+    pub(crate) fn resync(
+        &mut self,
+        factors: &[Box<dyn Factor>],
+        values: &Values,
+        undo: &mut Undo,
+    ) -> Result<f64, EstimationError> {
+        for v in 0..self.vars.len() as u32 {
+            self.save_var(undo, v);
+            let key = self.vars[v as usize].key;
+            let x = values
+                .variable(key)
+                .ok_or(EstimationError::MissingKey(key))?
+                .clone();
+            self.theta_values.insert_variable(key, x.clone());
+            let var = &mut self.vars[v as usize];
+            var.theta = x;
+            var.pending = None;
+            var.hessian_diagonal = None;
+        }
+        self.pending.clear();
+        let all: Vec<usize> = (0..factors.len()).collect();
+        self.linearize(factors, &all, undo)?;
+        let mut total = 0.0;
+        for i in all {
+            undo.chi2.push((i, self.chi2_now[i]));
+            self.chi2_now[i] = self.cache[i].as_ref().map_or(0.0, |c| c.chi2);
+            total += self.chi2_now[i];
+        }
+        Ok(total)
     }
 
     /// Linearises the factors `which` at the linearisation points of their variables.
@@ -802,6 +844,7 @@ impl LocalEngine {
             iterations: 0,
             relinearized: 0,
             chi2_delta: 0.0,
+            converged: false,
         };
         self.update_model(&mut round);
         // chi2 at the start: the stored values for existing factors, the model at x (not at θ:
@@ -871,6 +914,7 @@ impl LocalEngine {
             // The Gauss-Newton model's decrease of chi2 for this step: rhsᵀ δ.
             let predicted: f64 = ne.rhs.iter().zip(&step).map(|(r, d)| r * d).sum();
             if predicted <= 0.1 * tolerance || max_step < params.step_tolerance {
+                report.converged = true;
                 break;
             }
             let saved: Vec<Variable> = layout

@@ -284,24 +284,8 @@ impl Smoother {
             },
             Engine::Local => {
                 let mut undo = local::Undo::default();
-                match self.local.settle(
-                    &self.params,
-                    &self.factors,
-                    &mut self.values,
-                    chi2_before,
-                    SETTLE_TOLERANCE,
-                    &mut undo,
-                ) {
-                    Ok(r) => UpdateReport {
-                        iterations: r.iterations,
-                        chi2_before,
-                        chi2_after: chi2_before + r.chi2_delta,
-                        variables: self.values.len(),
-                        factors: self.factors.len(),
-                        relinearized_factors: r.relinearized,
-                        reeliminated_variables: r.region_variables,
-                        remainder_chi2: self.local.pending_decrease(),
-                    },
+                match self.settle_local(chi2_before, &mut undo) {
+                    Ok(report) => report,
                     Err(e) => {
                         for (k, v) in std::mem::take(&mut undo.values) {
                             self.values.insert_variable(k, v);
@@ -313,6 +297,54 @@ impl Smoother {
             }
         };
         self.chi2 = report.chi2_after;
+        Ok(report)
+    }
+
+    /// [`Self::settle`] on the local engine: one whole-graph Gauss-Newton round, and if that
+    /// stalls short of the tolerance (far from the optimum Gauss-Newton's line search can fail,
+    /// as on sphere2500 after loose updates), Levenberg-Marquardt on the whole graph from there,
+    /// after which every factor is relinearised at its result.
+    fn settle_local(
+        &mut self,
+        chi2_before: f64,
+        undo: &mut local::Undo,
+    ) -> Result<UpdateReport, EstimationError> {
+        let r = self.local.settle(
+            &self.params,
+            &self.factors,
+            &mut self.values,
+            chi2_before,
+            SETTLE_TOLERANCE,
+            undo,
+        )?;
+        let mut report = UpdateReport {
+            iterations: r.iterations,
+            chi2_before,
+            chi2_after: chi2_before + r.chi2_delta,
+            variables: self.values.len(),
+            factors: self.factors.len(),
+            relinearized_factors: r.relinearized,
+            reeliminated_variables: r.region_variables,
+            remainder_chi2: 0.0,
+        };
+        if r.converged || self.factors.is_empty() {
+            return Ok(report);
+        }
+        for (k, v) in self.values.iter() {
+            undo.values.entry(k).or_insert_with(|| v.clone());
+        }
+        let graph = super::factor::Graph::from_factors(std::mem::take(&mut self.factors));
+        let params = super::solver::SolverParams {
+            max_iterations: 100,
+            ..super::solver::SolverParams::with_method(super::solver::Method::LevenbergMarquardt)
+        };
+        let solved = super::solver::solve(&graph, &self.values, &params);
+        self.factors = graph.into_factors();
+        let (values, lm) = solved?;
+        self.values = values;
+        report.chi2_after = self.local.resync(&self.factors, &self.values, undo)?;
+        report.iterations += lm.iterations;
+        report.relinearized_factors += self.factors.len();
         Ok(report)
     }
 

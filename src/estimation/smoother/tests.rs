@@ -361,3 +361,49 @@ fn settle_after_exact_updates_is_a_no_op() {
     assert!(r.chi2_after <= before * (1.0 + 1e-12));
     assert!((before - r.chi2_after) / before < 1e-6);
 }
+
+/// When the whole-graph Gauss-Newton round stops short (here: one iteration allowed), `settle`
+/// finishes with Levenberg-Marquardt and relinearises everything at its result, so the reported
+/// chi2 is the factors' own and the next update starts from a consistent cache.
+#[test]
+fn settle_falls_back_to_levenberg_marquardt_when_gauss_newton_stops_short() {
+    let seq = OnlineSequence::generate(&small_params(60)).unwrap();
+    let mut s = Smoother::new(SmootherParams {
+        max_iterations: 1,
+        decrease_tolerance: 1e-3,
+        max_region_variables: Some(10),
+        ..SmootherParams::default()
+    });
+    let mut all: Vec<Box<dyn Factor>> = Vec::new();
+    let mut start = Values::new();
+    for step in &seq.steps[..50] {
+        let init = step.initial_values_from(s.estimate(), &seq.camera);
+        for (k, v) in init.iter() {
+            start.insert_variable(k, v.clone());
+        }
+        all.extend(step.factors());
+        s.update(step.factors(), init).unwrap();
+    }
+    let (_, batch_chi2) = dense_batch(&all, &start);
+    let r = s.settle().unwrap();
+    assert!(
+        r.iterations > 1,
+        "LM must have run after the one GN iteration"
+    );
+    let rel = (s.chi2() - batch_chi2).abs() / batch_chi2;
+    assert!(
+        rel < 1e-8,
+        "settled {} vs batch {batch_chi2} (rel {rel:e})",
+        s.chi2()
+    );
+    let exact = total_chi2(&all, s.estimate()).unwrap();
+    assert!((s.chi2() - exact).abs() <= 1e-9 * exact);
+    // The engine goes on from the resynchronised state.
+    for step in &seq.steps[50..] {
+        let init = step.initial_values_from(s.estimate(), &seq.camera);
+        all.extend(step.factors());
+        s.update(step.factors(), init).unwrap();
+        let exact = total_chi2(&all, s.estimate()).unwrap();
+        assert!((s.chi2() - exact).abs() <= 1e-9 * exact + 1e-12);
+    }
+}
