@@ -203,7 +203,7 @@ pub fn to_vertex_value(value: &Variable) -> Option<VertexValue> {
         }),
         Variable::Pose3(p) => VertexValue::Pose3(Se3::from_parts(
             p.translation.into(),
-            nalgebra::UnitQuaternion::from_rotation_matrix(&p.rotation),
+            crate::estimation::geometry::so3::quaternion_of(&p.rotation),
         )),
         Variable::Point2(p) => VertexValue::Point2(p.0),
         Variable::Point3(p) => VertexValue::Point3(p.0),

@@ -98,11 +98,11 @@ pub fn write_tum(out: &mut impl Write, values: &Values) -> std::io::Result<()> {
             ),
             Variable::Pose3(p) => (
                 p.translation,
-                UnitQuaternion::from_rotation_matrix(&p.rotation),
+                crate::estimation::geometry::so3::quaternion_of(&p.rotation),
             ),
             Variable::UavPose(p) => (
                 p.p_world,
-                UnitQuaternion::from_rotation_matrix(&p.r_world_body()),
+                crate::estimation::geometry::so3::quaternion_of(&p.r_world_body()),
             ),
             Variable::Point2(_) | Variable::Point3(_) => continue,
         };
@@ -132,7 +132,7 @@ pub fn with_values(graph: &GraphFile, values: &Values) -> Result<GraphFile, IoEr
             Variable::Point2(p) => VertexValue::Point2(p.0),
             Variable::Pose3(p) => VertexValue::Pose3(Se3::from_parts(
                 p.translation.into(),
-                UnitQuaternion::from_rotation_matrix(&p.rotation),
+                crate::estimation::geometry::so3::quaternion_of(&p.rotation),
             )),
             Variable::Point3(p) => VertexValue::Point3(p.0),
             Variable::UavPose(_) => {

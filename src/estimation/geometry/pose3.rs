@@ -82,7 +82,7 @@ impl Pose3 {
 
     /// The rotation as a unit quaternion.
     pub fn quaternion(&self) -> UnitQuaternion<f64> {
-        UnitQuaternion::from_rotation_matrix(&self.rotation)
+        so3::quaternion_of(&self.rotation)
     }
 
     /// The exponential map `[ω, v] → SE(3)`: `(Exp(ω), J_l(ω)·v)`.
@@ -184,7 +184,12 @@ impl Pose3 {
 impl Manifold for Pose3 {
     const DIM: usize = 6;
     fn retract(&self, d: &[f64]) -> Self {
-        self.compose(&Pose3::expmap(&Vector6::from_column_slice(&d[..6])))
+        let p = self.compose(&Pose3::expmap(&Vector6::from_column_slice(&d[..6])));
+        // Projected back onto SO(3), so thousands of retractions accumulate no drift.
+        Pose3 {
+            rotation: so3::orthonormalized(&p.rotation),
+            translation: p.translation,
+        }
     }
     fn local(&self, other: &Self) -> DVector<f64> {
         DVector::from_column_slice(Pose3::logmap(&self.between(other)).as_slice())

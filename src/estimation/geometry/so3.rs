@@ -38,6 +38,20 @@ pub fn exp(w: &Vector3<f64>) -> Rotation3<f64> {
     Rotation3::from_matrix_unchecked(Matrix3::identity() + k * a + k * k * b)
 }
 
+/// The unit quaternion of a rotation matrix, normalised. nalgebra's `from_rotation_matrix`
+/// trusts its input to be orthonormal and returns a quaternion of norm ≠ 1 when it is not;
+/// converting that back gives a matrix further from SO(3), so drift compounds (on sphere2500
+/// fed pose by pose it grew from rounding to an orthonormality error of 0.9 in 200 poses).
+pub fn quaternion_of(r: &Rotation3<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::new_normalize(UnitQuaternion::from_rotation_matrix(r).into_inner())
+}
+
+/// A rotation within the drift of `r` (through its normalised quaternion): removes rounding
+/// drift before it compounds.
+pub fn orthonormalized(r: &Rotation3<f64>) -> Rotation3<f64> {
+    quaternion_of(r).to_rotation_matrix()
+}
+
 /// The logarithm map `SO(3) → so(3)`, angle in [0, π]. Goes through the unit quaternion
 /// (Shepperd's method in nalgebra), which stays accurate near 0 and near π where the
 /// trace-based formula loses digits.

@@ -317,3 +317,39 @@ fn unit3_basis_and_local_coordinates_match_gtsam() {
     assert!(a.local_coordinates(&b).is_none());
     assert!(Unit3::from_point(&Vector3::zeros()).is_none());
 }
+
+fn orthonormality_error(r: &nalgebra::Rotation3<f64>) -> f64 {
+    let m = r.matrix();
+    (m.transpose() * m - nalgebra::Matrix3::identity()).amax()
+}
+
+/// A long chain of retractions stays on SO(3) (before the projection in `retract`, rounding
+/// compounded through the quaternion conversions into rotations that were no rotations).
+#[test]
+fn pose3_retract_keeps_rotations_orthonormal_over_long_chains() {
+    use rand::Rng;
+    let mut rng = rng();
+    let mut p = Pose3::identity();
+    for _ in 0..100_000 {
+        let d: Vec<f64> = (0..6).map(|_| rng.random_range(-2.0..2.0)).collect();
+        p = p.retract(&d);
+    }
+    assert!(orthonormality_error(&p.rotation) < 1e-14);
+}
+
+/// A rotation matrix a little off SO(3) converts to a unit quaternion, and back to the nearest
+/// rotation, instead of to a quaternion whose norm carries the error on.
+#[test]
+fn quaternion_of_a_drifted_matrix_is_unit() {
+    let r = so3::exp(&Vector3::new(0.3, -1.2, 2.0));
+    let drifted = nalgebra::Rotation3::from_matrix_unchecked(r.matrix() * 1.001);
+    assert!(orthonormality_error(&drifted) > 1e-3);
+    let q = so3::quaternion_of(&drifted);
+    assert!((q.quaternion().norm() - 1.0).abs() < 1e-15);
+    let back = so3::orthonormalized(&drifted);
+    assert!(orthonormality_error(&back) < 1e-14);
+    assert!((back.matrix() - r.matrix()).amax() < 5e-3);
+    // nalgebra's own conversion keeps the error in the norm (why quaternion_of exists).
+    let raw = nalgebra::UnitQuaternion::from_rotation_matrix(&drifted);
+    assert!((raw.quaternion().norm() - 1.0).abs() > 1e-4);
+}
