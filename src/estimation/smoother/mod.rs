@@ -1,8 +1,8 @@
 //! The online smoother: `Smoother::update`, warm-started, staying at the batch optimum.
 //!
-//! Every update adds factors and values, then runs Gauss-Newton on the whole graph until the step
-//! is below tolerance, so after every update the estimate is the batch optimum of the graph so far
-//! (not an approximation of it, as iSAM2 with its defaults is). What differs between the engines is
+//! By default every update adds factors and values, then iterates until the step is below
+//! tolerance, so after every update the estimate is the batch optimum of the graph so far (not an
+//! approximation of it, as iSAM2 with its defaults is). What differs between the engines is
 //! how much of the linear system each iteration rebuilds:
 //! - [`Engine::Refactor`]: relinearise every factor and refactorise the whole system with faer's
 //!   sparse Cholesky each iteration (the symbolic analysis is reused while the pattern holds).
@@ -11,6 +11,11 @@
 //! - [`Engine::Local`] (default): Gauss-Newton on the region the update disturbs, grown until
 //!   the gradient outside it is negligible (see `local.rs`); per-update work follows the size of
 //!   the disturbance, not of the graph.
+//!
+//! **Bounded updates.** With a looser `decrease_tolerance` or a `max_region_variables` budget the
+//! local engine stops early and bookkeeps what it leaves (`UpdateReport::remainder_chi2`);
+//! [`Smoother::settle`] then solves the whole graph to the batch optimum when the caller needs it.
+//! Faster per update, at a measured distance from the optimum in between (`bench smoother`).
 //!
 //! A failed update (singular system, bad input) returns the error and leaves the smoother exactly
 //! as it was before the call.
@@ -266,9 +271,9 @@ impl Smoother {
     }
 
     /// Gauss-Newton on the whole graph until the step's predicted chi2 decrease is at most
-    /// [`SETTLE_TOLERANCE`] of chi2: the batch optimum, whatever bounded updates left pending.
-    /// With the default unbounded updates there is little left to do. On error the smoother is
-    /// left as it was.
+    /// [`SETTLE_TOLERANCE`] of chi2 (Levenberg-Marquardt if Gauss-Newton stalls): the batch
+    /// optimum, whatever bounded updates left pending. After exact updates there is little left
+    /// to do. On error the smoother is left as it was.
     pub fn settle(&mut self) -> Result<UpdateReport, EstimationError> {
         let chi2_before = self.chi2;
         let report = match self.params.engine {
@@ -301,9 +306,9 @@ impl Smoother {
     }
 
     /// [`Self::settle`] on the local engine: one whole-graph Gauss-Newton round, and if that
-    /// stalls short of the tolerance (far from the optimum Gauss-Newton's line search can fail,
-    /// as on sphere2500 after loose updates), Levenberg-Marquardt on the whole graph from there,
-    /// after which every factor is relinearised at its result.
+    /// stalls short of the tolerance (far from the optimum its line search can fail), a
+    /// safeguard: Levenberg-Marquardt on the whole graph from there, after which every factor is
+    /// relinearised at its result.
     fn settle_local(
         &mut self,
         chi2_before: f64,
