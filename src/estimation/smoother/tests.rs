@@ -407,3 +407,29 @@ fn settle_falls_back_to_levenberg_marquardt_when_gauss_newton_stops_short() {
         assert!((s.chi2() - exact).abs() <= 1e-9 * exact + 1e-12);
     }
 }
+
+/// Bounded updates and the settle after them are bit-for-bit repeatable too.
+#[test]
+fn bounded_updates_and_settle_are_deterministic() {
+    let seq = OnlineSequence::generate(&small_params(60)).unwrap();
+    let go = || {
+        let mut s = Smoother::new(SmootherParams {
+            decrease_tolerance: 1e-5,
+            max_region_variables: Some(15),
+            ..SmootherParams::default()
+        });
+        let mut remainders = Vec::new();
+        for step in &seq.steps {
+            let init = step.initial_values_from(s.estimate(), &seq.camera);
+            remainders.push(
+                s.update(step.factors(), init)
+                    .unwrap()
+                    .remainder_chi2
+                    .to_bits(),
+            );
+        }
+        s.settle().unwrap();
+        (s.estimate().clone(), s.chi2().to_bits(), remainders)
+    };
+    assert_eq!(go(), go());
+}
