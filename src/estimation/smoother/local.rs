@@ -553,6 +553,25 @@ impl LocalEngine {
         Ok(report)
     }
 
+    /// Moves variable `v`'s linearisation point to its value in `values` (its factors' cache is
+    /// then stale; the caller relinearises them).
+    fn move_theta(
+        &mut self,
+        v: u32,
+        values: &Values,
+        undo: &mut Undo,
+    ) -> Result<(), EstimationError> {
+        self.save_var(undo, v);
+        let key = self.vars[v as usize].key;
+        let x = values
+            .variable(key)
+            .ok_or(EstimationError::MissingKey(key))?
+            .clone();
+        self.theta_values.insert_variable(key, x.clone());
+        self.vars[v as usize].theta = x;
+        Ok(())
+    }
+
     /// Takes `values` as the new linearisation point of every variable: every factor is
     /// relinearised there and nothing is pending (after an outside solver moved everything).
     /// Returns the chi2 at `values`.
@@ -563,15 +582,8 @@ impl LocalEngine {
         undo: &mut Undo,
     ) -> Result<f64, EstimationError> {
         for v in 0..self.vars.len() as u32 {
-            self.save_var(undo, v);
-            let key = self.vars[v as usize].key;
-            let x = values
-                .variable(key)
-                .ok_or(EstimationError::MissingKey(key))?
-                .clone();
-            self.theta_values.insert_variable(key, x.clone());
+            self.move_theta(v, values, undo)?;
             let var = &mut self.vars[v as usize];
-            var.theta = x;
             var.pending = None;
             var.hessian_diagonal = None;
         }
@@ -629,14 +641,7 @@ impl LocalEngine {
                 continue;
             }
             let v = round.region[s];
-            self.save_var(undo, v);
-            let key = self.vars[v as usize].key;
-            let x = values
-                .variable(key)
-                .ok_or(EstimationError::MissingKey(key))?
-                .clone();
-            self.theta_values.insert_variable(key, x.clone());
-            self.vars[v as usize].theta = x;
+            self.move_theta(v, values, undo)?;
             round.offset[s].fill(0.0);
             for &f in &self.vars[v as usize].factors {
                 if self.factor_mark[f as usize] != epoch {

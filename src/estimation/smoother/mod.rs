@@ -250,16 +250,7 @@ impl Smoother {
             chi2_before,
             &mut undo,
         ) {
-            Ok(r) => Ok(UpdateReport {
-                iterations: r.iterations,
-                chi2_before,
-                chi2_after: chi2_before + r.chi2_delta,
-                variables: self.values.len(),
-                factors: self.factors.len(),
-                relinearized_factors: r.relinearized,
-                reeliminated_variables: r.region_variables,
-                remainder_chi2: self.local.pending_decrease(),
-            }),
+            Ok(r) => Ok(self.local_report(&r, chi2_before)),
             Err(e) => {
                 for (k, v) in std::mem::take(&mut undo.values) {
                     self.values.insert_variable(k, v);
@@ -305,6 +296,20 @@ impl Smoother {
         Ok(report)
     }
 
+    /// The report of a local-engine run that started at `chi2_before`.
+    fn local_report(&self, r: &local::LocalReport, chi2_before: f64) -> UpdateReport {
+        UpdateReport {
+            iterations: r.iterations,
+            chi2_before,
+            chi2_after: chi2_before + r.chi2_delta,
+            variables: self.values.len(),
+            factors: self.factors.len(),
+            relinearized_factors: r.relinearized,
+            reeliminated_variables: r.region_variables,
+            remainder_chi2: self.local.pending_decrease(),
+        }
+    }
+
     /// [`Self::settle`] on the local engine: one whole-graph Gauss-Newton round, and if that
     /// stalls short of the tolerance (far from the optimum its line search can fail), a
     /// safeguard: Levenberg-Marquardt on the whole graph from there, after which every factor is
@@ -322,16 +327,7 @@ impl Smoother {
             SETTLE_TOLERANCE,
             undo,
         )?;
-        let mut report = UpdateReport {
-            iterations: r.iterations,
-            chi2_before,
-            chi2_after: chi2_before + r.chi2_delta,
-            variables: self.values.len(),
-            factors: self.factors.len(),
-            relinearized_factors: r.relinearized,
-            reeliminated_variables: r.region_variables,
-            remainder_chi2: 0.0,
-        };
+        let mut report = self.local_report(&r, chi2_before);
         if r.converged || self.factors.is_empty() {
             return Ok(report);
         }
