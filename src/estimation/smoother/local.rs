@@ -43,6 +43,7 @@ use crate::estimation::linear::{LinearSystem, NormalEquations};
 use crate::estimation::values::{Values, Variable};
 
 /// What one local optimisation did.
+#[derive(Default)]
 pub(crate) struct LocalReport {
     pub iterations: usize,
     pub chi2_delta: f64,
@@ -431,13 +432,7 @@ impl LocalEngine {
             let top = self.largest_pending(cap.saturating_sub(region.len()), region_epoch);
             self.expand(&top, 0, usize::MAX, region_epoch, &mut region);
         }
-        let mut report = LocalReport {
-            iterations: 0,
-            chi2_delta: 0.0,
-            relinearized: 0,
-            region_variables: 0,
-            converged: false,
-        };
+        let mut report = LocalReport::default();
         let mut fresh_from = first_new;
         loop {
             let tolerance = params.decrease_tolerance * (chi2_total + report.chi2_delta).max(1e-12);
@@ -524,13 +519,7 @@ impl LocalEngine {
         for &v in &region {
             self.var_mark[v as usize] = epoch;
         }
-        let mut report = LocalReport {
-            iterations: 0,
-            chi2_delta: 0.0,
-            relinearized: 0,
-            region_variables: 0,
-            converged: false,
-        };
+        let mut report = LocalReport::default();
         if region.is_empty() {
             return Ok(report);
         }
