@@ -401,17 +401,7 @@ fn update<const FMA: bool>(
     if FMA {
         for (c, &(v, oi)) in batch.iter().enumerate() {
             let o = &step.observations[oi];
-            let h: [[f64; 7]; 3] = std::array::from_fn(|a| {
-                [
-                    o.h_pose[(a, 0)],
-                    o.h_pose[(a, 1)],
-                    o.h_pose[(a, 2)],
-                    o.h_pose[(a, 3)],
-                    o.h_l[(a, 0)],
-                    o.h_l[(a, 1)],
-                    o.h_l[(a, 2)],
-                ]
-            });
+            let h = o.stacked_rows();
             // SAFETY: only instantiated inside the AVX2+FMA pass; the bounds hold by the
             // stride's construction (checked in the kernel's debug assertions).
             unsafe { avx2::gather(&st.p, s, n, [0, 1, 2, 3, v, v + 1, v + 2], &h, w, 3 * c) };
@@ -422,17 +412,7 @@ fn update<const FMA: bool>(
             break;
         }
         let o = &step.observations[oi];
-        let h: [[f64; 7]; 3] = std::array::from_fn(|a| {
-            [
-                o.h_pose[(a, 0)],
-                o.h_pose[(a, 1)],
-                o.h_pose[(a, 2)],
-                o.h_pose[(a, 3)],
-                o.h_l[(a, 0)],
-                o.h_l[(a, 1)],
-                o.h_l[(a, 2)],
-            ]
-        });
+        let h = o.stacked_rows();
         let src = [0, 1, 2, 3, v, v + 1, v + 2];
         for ch in 0..chunks {
             let j0 = ch * LANES;
@@ -458,17 +438,7 @@ fn update<const FMA: bool>(
     sm.resize(rows * rows, 0.0);
     for (c, &(v, oi)) in batch.iter().enumerate() {
         let o = &step.observations[oi];
-        let h: [[f64; 7]; 3] = std::array::from_fn(|a| {
-            [
-                o.h_pose[(a, 0)],
-                o.h_pose[(a, 1)],
-                o.h_pose[(a, 2)],
-                o.h_pose[(a, 3)],
-                o.h_l[(a, 0)],
-                o.h_l[(a, 1)],
-                o.h_l[(a, 2)],
-            ]
-        });
+        let h = o.stacked_rows();
         for r2 in 0..3 * c + 3 {
             // W[r2] at this observation's seven positions.
             let wr = &w[r2 * s..r2 * s + s];
@@ -793,11 +763,11 @@ mod avx2 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimation::{Key, Point3, UavPose};
+    use crate::estimation::UavPose;
     use crate::planning::PlannerParams;
     use crate::planning::marginal::MarginalSource;
     use crate::planning::naive::naive_pass;
-    use crate::planning::predict::{MapLandmark, MostLikely, in_reach, predict};
+    use crate::planning::predict::{MostLikely, in_reach, predict};
     use crate::planning::synthetic::{MapSpec, generate_map, random_candidates};
 
     /// Batched updates, drops, tracked instances and both compiled variants against the naive
@@ -813,17 +783,7 @@ mod tests {
         };
         let map = generate_map(&spec, &params, 5).unwrap();
         let est = &map.estimate;
-        let landmarks: Vec<MapLandmark> = (0..spec.landmarks as u64)
-            .map(|j| {
-                let key = Key::landmark(j);
-                MapLandmark {
-                    key,
-                    p_world: est.get::<Point3>(key).unwrap().0,
-                    preserved: Vec::new(),
-                    directions: map.preserved.preserved_directions(key, est).unwrap(),
-                }
-            })
-            .collect();
+        let landmarks = map.map_landmarks(spec.landmarks, false);
         let start = *est.get::<UavPose>(map.current_pose).unwrap();
         let (mut big_batch, mut tracked, mut dropped_early) = (0, 0, 0);
         let (mut portable_scratch, mut fused_scratch) = (Scratch::default(), Scratch::default());

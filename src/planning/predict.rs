@@ -114,6 +114,23 @@ pub(crate) struct PredictedObservation {
     pub h_l: Matrix3<f64>,
 }
 
+impl PredictedObservation {
+    /// `[h_pose | h_l]` as three rows of seven, the layout the forward pass's kernels read.
+    pub fn stacked_rows(&self) -> [[f64; 7]; 3] {
+        std::array::from_fn(|a| {
+            [
+                self.h_pose[(a, 0)],
+                self.h_pose[(a, 1)],
+                self.h_pose[(a, 2)],
+                self.h_pose[(a, 3)],
+                self.h_l[(a, 0)],
+                self.h_l[(a, 1)],
+                self.h_l[(a, 2)],
+            ]
+        })
+    }
+}
+
 /// One look-ahead step: odometry from the previous pose, then observations from this pose.
 #[derive(Clone, Debug)]
 pub(crate) struct PredictedStep {
@@ -462,17 +479,7 @@ mod tests {
         };
         let map = generate_map(&spec, &params, 3).unwrap();
         let est = &map.estimate;
-        let landmarks: Vec<MapLandmark> = (0..spec.landmarks as u64)
-            .map(|j| {
-                let key = Key::landmark(j);
-                MapLandmark {
-                    key,
-                    p_world: est.get::<crate::estimation::Point3>(key).unwrap().0,
-                    preserved: map.preserved.preserved(key, est).unwrap(),
-                    directions: map.preserved.preserved_directions(key, est).unwrap(),
-                }
-            })
-            .collect();
+        let landmarks = map.map_landmarks(spec.landmarks, true);
         let start = *est.get::<UavPose>(map.current_pose).unwrap();
         let mut reidentified = 0;
         for mode in [IdentificationMode::Viewpoint, IdentificationMode::Ideal] {
@@ -546,9 +553,9 @@ mod tests {
         }
     }
 
-    #[test]
-    fn observation_jacobians_at_a_pose_are_the_estimation_layers() {
-        let noise = ObservationNoise::default();
+    /// A camera off the body origin, yawed and tilted, on a pose with roll and pitch: every term
+    /// of the observation model's chain is exercised.
+    fn offset_camera_and_tilted_pose() -> (Camera, UavPose) {
         let cam = Camera {
             mount: crate::perception::CameraMount {
                 t_body_cam_m: [0.2, -0.1, 0.05],
@@ -557,10 +564,17 @@ mod tests {
             },
             ..Default::default()
         };
-        let model = ObservationModel::new(&cam, &noise);
         let mut x = UavPose::new(Vector3::new(1.0, 2.0, 10.0), 0.4);
         x.roll_rad = 0.05;
         x.pitch_rad = -0.03;
+        (cam, x)
+    }
+
+    #[test]
+    fn observation_jacobians_at_a_pose_are_the_estimation_layers() {
+        let noise = ObservationNoise::default();
+        let (cam, x) = offset_camera_and_tilted_pose();
+        let model = ObservationModel::new(&cam, &noise);
         let at = model.at(&x);
         for l in [
             Vector3::new(20.0, 9.0, 0.5),
@@ -578,17 +592,7 @@ mod tests {
     #[test]
     fn observation_jacobians_match_finite_differences() {
         let noise = ObservationNoise::default();
-        let cam = Camera {
-            mount: crate::perception::CameraMount {
-                t_body_cam_m: [0.2, -0.1, 0.05],
-                yaw_rad: 0.1,
-                tilt_down_rad: 0.2,
-            },
-            ..Default::default()
-        };
-        let mut x = UavPose::new(Vector3::new(1.0, 2.0, 10.0), 0.4);
-        x.roll_rad = 0.05;
-        x.pitch_rad = -0.03;
+        let (cam, x) = offset_camera_and_tilted_pose();
         let l = Vector3::new(20.0, 9.0, 0.5);
         let (hp, hl) = observation_jacobians(&x, &l, &cam, &noise).unwrap();
         let w = Vector3::new(

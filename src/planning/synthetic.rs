@@ -103,6 +103,34 @@ pub struct SyntheticMap {
     pub observations: usize,
 }
 
+#[cfg(test)]
+impl SyntheticMap {
+    /// Landmarks `l0..l{n}` as the γ pass takes them, with their preserved directions and,
+    /// when `with_los`, their preserved lines of sight too.
+    pub(crate) fn map_landmarks(
+        &self,
+        n: usize,
+        with_los: bool,
+    ) -> Vec<super::predict::MapLandmark> {
+        let est = &self.estimate;
+        (0..n as u64)
+            .map(|j| {
+                let key = Key::landmark(j);
+                super::predict::MapLandmark {
+                    key,
+                    p_world: est.get::<Point3>(key).unwrap().0,
+                    preserved: if with_los {
+                        self.preserved.preserved(key, est).unwrap()
+                    } else {
+                        Vec::new()
+                    },
+                    directions: self.preserved.preserved_directions(key, est).unwrap(),
+                }
+            })
+            .collect()
+    }
+}
+
 /// Generates a map with `spec`, the camera and noise of `params`, from `seed`.
 pub fn generate_map(
     spec: &MapSpec,

@@ -429,7 +429,11 @@ impl LocalEngine {
         let cap = params.max_region_variables.unwrap_or(usize::MAX).max(1);
         self.expand(&seeds, hops, cap / 2, region_epoch, &mut region);
         if cap < usize::MAX {
-            let top = self.largest_pending(cap.saturating_sub(region.len()), region_epoch);
+            let top: Vec<u32> = self
+                .largest_pending(cap.saturating_sub(region.len()), region_epoch)
+                .into_iter()
+                .map(|(_, v)| v)
+                .collect();
             self.expand(&top, 0, usize::MAX, region_epoch, &mut region);
         }
         let mut report = LocalReport::default();
@@ -457,21 +461,10 @@ impl LocalEngine {
                 return Ok(report);
             }
             // The largest remainders join the region until what stays out is half the tolerance.
-            let mut by_size: Vec<(f64, u32)> = self
-                .pending
-                .iter()
-                .map(|&v| {
-                    let d = self.vars[v as usize]
-                        .pending
-                        .as_ref()
-                        .map_or(0.0, |p| p.decrease);
-                    (d, v)
-                })
-                .collect();
-            by_size.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            // (Region variables have nothing pending after a round, so this is every remainder.)
             let mut left = total;
             let mut violators = Vec::new();
-            for (d, v) in by_size {
+            for (d, v) in self.largest_pending(usize::MAX, region_epoch) {
                 if left <= GROW_KEEP * tolerance {
                     break;
                 }
@@ -491,8 +484,9 @@ impl LocalEngine {
         }
     }
 
-    /// Up to `n` pending variables outside the region marked `epoch`, largest remainder first.
-    fn largest_pending(&self, n: usize, epoch: u32) -> Vec<u32> {
+    /// Up to `n` pending variables outside the region marked `epoch` with their remainders,
+    /// largest first (ties by index, so the order is deterministic).
+    fn largest_pending(&self, n: usize, epoch: u32) -> Vec<(f64, u32)> {
         let mut by_size: Vec<(f64, u32)> = self
             .pending
             .iter()
@@ -500,7 +494,8 @@ impl LocalEngine {
             .filter_map(|&v| Some((self.vars[v as usize].pending.as_ref()?.decrease, v)))
             .collect();
         by_size.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        by_size.into_iter().take(n).map(|(_, v)| v).collect()
+        by_size.truncate(n);
+        by_size
     }
 
     /// Gauss-Newton on every variable at once until a step would lower chi2 by less than
