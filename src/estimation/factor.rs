@@ -58,6 +58,8 @@ pub trait Residual: Send + Sync + fmt::Debug + 'static {
 #[derive(Clone, Debug, PartialEq)]
 pub struct NoiseModel {
     sqrt_information: DMatrix<f64>,
+    /// The diagonal of `R` when `R` is diagonal (whitening is then a per-row scale).
+    diagonal: Option<Vec<f64>>,
 }
 
 impl NoiseModel {
@@ -74,9 +76,7 @@ impl NoiseModel {
             )));
         }
         let d = DVector::from_iterator(sigmas.len(), sigmas.iter().map(|s| 1.0 / s));
-        Ok(NoiseModel {
-            sqrt_information: DMatrix::from_diagonal(&d),
-        })
+        Ok(Self::from_sqrt_information(DMatrix::from_diagonal(&d)))
     }
 
     /// From a full information matrix `Σ⁻¹` (symmetric positive definite).
@@ -90,9 +90,17 @@ impl NoiseModel {
             EstimationError::Invalid("information matrix is not positive definite".into())
         })?;
         // Σ⁻¹ = L Lᵀ, so R = Lᵀ gives RᵀR = Σ⁻¹.
-        Ok(NoiseModel {
-            sqrt_information: chol.l().transpose(),
-        })
+        Ok(Self::from_sqrt_information(chol.l().transpose()))
+    }
+
+    /// From an upper-triangular `R` (noticing when it is diagonal, the common case).
+    fn from_sqrt_information(sqrt_information: DMatrix<f64>) -> Self {
+        let n = sqrt_information.nrows();
+        let is_diagonal = (0..n).all(|c| (0..n).all(|r| r == c || sqrt_information[(r, c)] == 0.0));
+        NoiseModel {
+            diagonal: is_diagonal.then(|| sqrt_information.diagonal().iter().copied().collect()),
+            sqrt_information,
+        }
     }
 
     /// From a full covariance matrix `Σ` (symmetric positive definite).
@@ -125,6 +133,35 @@ impl NoiseModel {
     /// `R · H` for a Jacobian block.
     pub fn whiten_matrix(&self, h: &DMatrix<f64>) -> DMatrix<f64> {
         &self.sqrt_information * h
+    }
+
+    /// `A ← R · A` in place for any `A` with `dim` rows (a residual or a Jacobian block), with
+    /// no allocation: linearisation whitens every residual and Jacobian, so this is hot.
+    pub fn whiten_in_place<C: nalgebra::Dim, S>(
+        &self,
+        a: &mut nalgebra::Matrix<f64, nalgebra::Dyn, C, S>,
+    ) where
+        S: nalgebra::StorageMut<f64, nalgebra::Dyn, C>,
+    {
+        if let Some(d) = &self.diagonal {
+            for (mut row, &w) in a.row_iter_mut().zip(d) {
+                row *= w;
+            }
+            return;
+        }
+        // R is upper triangular: row i of R·A reads rows i.. of A, so going down overwrites
+        // only rows no later row needs.
+        let r = &self.sqrt_information;
+        let n = r.nrows();
+        for c in 0..a.ncols() {
+            for i in 0..n {
+                let mut acc = 0.0;
+                for j in i..n {
+                    acc += r[(i, j)] * a[(j, c)];
+                }
+                a[(i, c)] = acc;
+            }
+        }
     }
 }
 
@@ -225,16 +262,17 @@ impl<R: Residual> Factor for NoiseModelFactor<R> {
     }
 
     fn linearize_with_chi2(&self, values: &Values) -> Result<(LinearFactor, f64), EstimationError> {
-        let mut jac = Vec::with_capacity(self.residual.keys().len());
-        let r = self.residual.evaluate(values, Some(&mut jac))?;
-        let mut b = self.noise.whiten(&r);
+        let mut jacobians = Vec::with_capacity(self.residual.keys().len());
+        let mut b = self.residual.evaluate(values, Some(&mut jacobians))?;
+        self.noise.whiten_in_place(&mut b);
         let e = b.norm();
         let chi2 = match self.robust {
             Some(kernel) => 2.0 * kernel.loss(e),
             None => e * e,
         };
-        let mut jacobians: Vec<DMatrix<f64>> =
-            jac.iter().map(|h| self.noise.whiten_matrix(h)).collect();
+        for j in &mut jacobians {
+            self.noise.whiten_in_place(j);
+        }
         if let Some(kernel) = self.robust {
             // GTSAM's Robust::WhitenSystem: scale the whitened system by sqrt(w(‖b‖)).
             let s = kernel.weight(e).sqrt();
@@ -269,8 +307,9 @@ impl<R: Residual> Factor for NoiseModelFactor<R> {
     }
 
     fn chi2(&self, values: &Values) -> Result<f64, EstimationError> {
-        let r = self.residual.evaluate(values, None)?;
-        let e = self.noise.whiten(&r).norm();
+        let mut r = self.residual.evaluate(values, None)?;
+        self.noise.whiten_in_place(&mut r);
+        let e = r.norm();
         let chi2 = match self.robust {
             Some(kernel) => 2.0 * kernel.loss(e),
             None => e * e,
@@ -335,5 +374,31 @@ impl Graph {
     /// Moves the factors out (for handing a batch to an incremental smoother).
     pub fn into_factors(self) -> Vec<Box<dyn Factor>> {
         self.factors
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// In-place whitening is `R · A`, for diagonal and full (upper-triangular) `R`.
+    #[test]
+    fn whiten_in_place_is_the_product() {
+        let info = DMatrix::from_row_slice(3, 3, &[4.0, 1.0, 0.5, 1.0, 3.0, -0.2, 0.5, -0.2, 2.0]);
+        let models = [
+            NoiseModel::diagonal(&[0.5, 2.0, 0.1]).unwrap(),
+            NoiseModel::from_information(info).unwrap(),
+        ];
+        assert!(models[0].diagonal.is_some() && models[1].diagonal.is_none());
+        let a = DMatrix::from_fn(3, 4, |r, c| (r as f64 + 1.0) * 0.7 - c as f64 * 1.3);
+        let v = DVector::from_column_slice(&[0.3, -1.1, 2.5]);
+        for m in &models {
+            let mut a2 = a.clone();
+            m.whiten_in_place(&mut a2);
+            assert!((a2 - m.sqrt_information() * &a).amax() < 1e-14);
+            let mut v2 = v.clone();
+            m.whiten_in_place(&mut v2);
+            assert!((v2 - m.whiten(&v)).amax() < 1e-14);
+        }
     }
 }
