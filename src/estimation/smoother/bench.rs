@@ -65,7 +65,8 @@ pub struct WindowStats {
     pub max_ms: f64,
 }
 
-/// Percentile `q ∈ [0, 1]` of `v` (sorted copy, linear interpolation).
+/// Percentile `q ∈ [0, 1]` of `v` by linear interpolation between order statistics (numpy's
+/// default), `NaN` for an empty slice.
 pub fn percentile(v: &[f64], q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
