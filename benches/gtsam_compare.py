@@ -15,7 +15,9 @@ With --isam2 it also feeds each file to iSAM2 with its defaults, pose by pose as
 REFERENCE.md describes (step i adds pose i, its initial value from the file, and every factor
 whose largest pose index is i, landmarks with the first step that sees them; the prior joins
 step 0), and reports the median, p99 (numpy's interpolation, as `sightline solve --incremental
---json`) and max of `update()`, median over repeats per step, with the chi2 iSAM2 ends at.
+--json`) and max of `update()`, median over repeats per step, with the chi2 iSAM2 ends at. It
+runs before the batch solve, so with --repeats 1 its first update is cold, as in one run of
+`sightline solve`.
 Compare with `sightline solve FILE --incremental --prior-sigma 0.01 --json` run beside it.
 """
 import argparse
@@ -141,9 +143,9 @@ def main():
     args = ap.parse_args()
     out = {"gtsam_version": gtsam.__version__ if hasattr(gtsam, "__version__") else "4.3.0", "datasets": {}}
     for path in args.files:
-        row = run(path, args.repeats)
-        if args.isam2:
-            row.update(run_isam2(path, args.repeats))
+        # iSAM2 first, so its first update is as cold as `sightline solve --incremental`'s.
+        row = run_isam2(path, args.repeats) if args.isam2 else {}
+        row.update(run(path, args.repeats))
         out["datasets"][path.rsplit("/", 1)[-1]] = row
     print(json.dumps(out, indent=1))
 

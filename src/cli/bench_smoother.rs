@@ -73,6 +73,10 @@ pub struct BenchSmootherArgs {
     /// `SmootherParams::max_region_variables`). The run then ends with a settle, reported.
     #[arg(long, value_name = "N")]
     pub max_region: Option<usize>,
+    /// Lazy relinearisation of the online smoother, as iSAM2's: relinearise a variable only
+    /// once it has moved this far from its linearisation point (see `solve --help`).
+    #[arg(long, value_name = "F")]
+    pub relinearize_threshold: Option<f64>,
 }
 
 #[derive(serde::Serialize)]
@@ -117,6 +121,9 @@ struct OnlineRow {
     decrease_tolerance: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     max_region_variables: Option<usize>,
+    /// Set when relinearisation was lazy, with this threshold.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    lazy_relinearize_threshold: Option<f64>,
     /// One `Smoother::settle` after the last update: its time and where it ends.
     settle_ms: f64,
     chi2_gap_rel_settled: f64,
@@ -268,6 +275,14 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             anyhow::ensure!(m >= 1, "--max-region must be >= 1, got {m}");
         }
         smoother.max_region_variables = args.max_region;
+        if let Some(t) = args.relinearize_threshold {
+            anyhow::ensure!(
+                t.is_finite() && t > 0.0,
+                "--relinearize-threshold must be finite and > 0, got {t}"
+            );
+            smoother.relinearize_threshold = t;
+            smoother.lazy_relinearization = true;
+        }
         let decrease_tolerance = smoother.decrease_tolerance;
         let run =
             run_online(&params, smoother, &[1000, n], &mut clock).context("online sequence")?;
@@ -309,6 +324,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             chi2_gap_rel_end: gap(n),
             decrease_tolerance,
             max_region_variables: args.max_region,
+            lazy_relinearize_threshold: args.relinearize_threshold,
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {
@@ -398,12 +414,15 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
     if let Some(o) = &r.online {
         writeln!(
             out,
-            "online sequence ({} keyframes, {} factors, decrease tolerance {:e}{}, {:.1} s total, largest update {:.1} ms):",
+            "online sequence ({} keyframes, {} factors, decrease tolerance {:e}{}{}, {:.1} s total, largest update {:.1} ms):",
             o.keyframes,
             o.factors,
             o.decrease_tolerance,
             o.max_region_variables
                 .map(|m| format!(", at most ~{m} variables an update"))
+                .unwrap_or_default(),
+            o.lazy_relinearize_threshold
+                .map(|t| format!(", lazy relinearisation past {t}"))
                 .unwrap_or_default(),
             o.total_s,
             o.max_ms

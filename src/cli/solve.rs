@@ -95,6 +95,12 @@ pub struct SolveArgs {
     /// left waits for later updates or the closing settle).
     #[arg(long, value_name = "N")]
     pub max_region: Option<usize>,
+    /// Local engine: lazy relinearisation, as iSAM2's (whose default is 0.1). A variable is
+    /// relinearised only once it has moved this far (tangent ∞-norm) from its linearisation
+    /// point; updates end at the optimum of the linear models, and the closing settle at the
+    /// batch optimum. Without it every update relinearises whatever moved.
+    #[arg(long, value_name = "F")]
+    pub relinearize_threshold: Option<f64>,
     /// Gauge prior on the first pose at its initial value, this sigma on every tangent component.
     #[arg(long, value_name = "S")]
     pub prior_sigma: Option<f64>,
@@ -160,6 +166,19 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
     if args.stage_poses == 0 {
         bail!("--stage-poses must be at least 1");
     }
+    for (flag, value) in [
+        ("--decrease-tolerance", args.decrease_tolerance),
+        ("--relinearize-threshold", args.relinearize_threshold),
+    ] {
+        if let Some(v) = value
+            && !(v.is_finite() && v > 0.0)
+        {
+            bail!("{flag} must be a finite number > 0, got {v}");
+        }
+    }
+    if args.max_region == Some(0) {
+        bail!("--max-region must be at least 1");
+    }
     let dataset = Dataset::load(&args.file)?;
     let marginal = match args.marginal.as_deref() {
         None => None,
@@ -204,6 +223,10 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
                 .decrease_tolerance
                 .unwrap_or(SmootherParams::default().decrease_tolerance),
             max_region_variables: args.max_region,
+            relinearize_threshold: args
+                .relinearize_threshold
+                .unwrap_or(SmootherParams::default().relinearize_threshold),
+            lazy_relinearization: args.relinearize_threshold.is_some(),
             ..SmootherParams::default()
         },
     };

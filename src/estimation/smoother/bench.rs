@@ -26,11 +26,11 @@ pub struct OnlineRun {
     pub variables: usize,
     /// Number of factors at the end.
     pub factors: usize,
-    /// At each requested checkpoint: the online chi2 and the batch optimum's, from a
-    /// Gauss-Newton solve of the same graph started at the online estimate.
+    /// At each requested checkpoint: the chi2 of the online estimate and of the batch optimum,
+    /// from a Gauss-Newton solve of the same graph started at the online estimate.
     pub checkpoints: Vec<Checkpoint>,
     /// After the last update (when checkpoints were asked for): one [`Smoother::settle`], its
-    /// time (seconds, the injected clock) and the chi2 it ends at.
+    /// time (seconds, the injected clock) and the chi2 of the estimate it ends at.
     pub settle: Option<(f64, f64)>,
 }
 
@@ -147,18 +147,20 @@ pub fn run_online(
                 ..SolverParams::with_method(Method::GaussNewton)
             };
             let (_, r) = solve(&graph, smoother.estimate(), &batch)?;
+            // The estimate's own chi2, not the smoother's bookkept one (with lazy
+            // relinearisation that is the linear models' chi2).
             run.checkpoints.push(Checkpoint {
                 keyframes: step.index + 1,
-                chi2_online: report.chi2_after,
+                chi2_online: r.chi2_initial,
                 chi2_batch: r.chi2_final,
             });
         }
     }
     if !checkpoints.is_empty() {
         let t0 = clock();
-        let report = smoother.settle()?;
+        smoother.settle()?;
         let t1 = clock();
-        run.settle = Some((t1 - t0, report.chi2_after));
+        run.settle = Some((t1 - t0, graph.chi2(smoother.estimate())?));
     }
     Ok(run)
 }

@@ -22,7 +22,8 @@
 //! has moved more than `relinearize_threshold` from θ, so a Gauss-Newton iteration costs the
 //! factors of the variables that moved, not all of the region's. At the end of a round every
 //! variable that moved more than [`EXACT_THRESHOLD`] is relinearised, so chi2 and the gradients
-//! the next update starts from are those of the factors themselves, not of a model.
+//! the next update starts from are those of the factors themselves, not of a model (unless
+//! `lazy_relinearization` is set: then only past the threshold, as iSAM2 does).
 //!
 //! Variables and factors are held in dense arrays (keys map to indices once), and regions are
 //! marked in scratch arrays, so a round costs what its factors cost. The region's linear system
@@ -220,14 +221,15 @@ impl LocalEngine {
     }
 
     /// Registers factors `from..` of `factors` and the variables they or `new_keys` introduce
-    /// (linearised first at their values in `values`).
+    /// (linearised first at their values in `values`). Returns the new factors' chi2 at
+    /// `values`, which is also where the chi2 bookkeeping of each starts.
     pub(crate) fn add_factors(
         &mut self,
         factors: &[Box<dyn Factor>],
         from: usize,
         new_keys: &[Key],
         values: &Values,
-    ) -> Result<(), EstimationError> {
+    ) -> Result<f64, EstimationError> {
         for &k in new_keys {
             self.var_of(k, values)?;
         }
@@ -247,7 +249,12 @@ impl LocalEngine {
             }
             self.factor_vars.push(ids);
         }
-        Ok(())
+        let mut chi2 = 0.0;
+        for (slot, f) in self.chi2_now[from..].iter_mut().zip(&factors[from..]) {
+            *slot = f.chi2(values)?;
+            chi2 += *slot;
+        }
+        Ok(chi2)
     }
 
     fn var_of(&mut self, key: Key, values: &Values) -> Result<u32, EstimationError> {
@@ -449,6 +456,11 @@ impl LocalEngine {
                 region_epoch,
                 fresh_from,
                 tolerance,
+                if params.lazy_relinearization {
+                    params.relinearize_threshold
+                } else {
+                    EXACT_THRESHOLD
+                },
                 undo,
             )?;
             fresh_from = factors.len();
@@ -519,14 +531,23 @@ impl LocalEngine {
             return Ok(report);
         }
         let tolerance = relative_tolerance * chi2_total.max(1e-12);
+        // The batch optimum needs the factors themselves, not linear models of them.
+        let strict = SmootherParams {
+            relinearize_threshold: params
+                .relinearize_threshold
+                .min(SmootherParams::default().relinearize_threshold),
+            lazy_relinearization: false,
+            ..params.clone()
+        };
         let round = self.solve_region(
-            params,
+            &strict,
             factors,
             values,
             &region,
             epoch,
             factors.len(),
             tolerance,
+            EXACT_THRESHOLD,
             undo,
         )?;
         report.iterations = round.iterations;
@@ -815,7 +836,8 @@ impl LocalEngine {
     /// gradients updated. Factors with index ≥ `fresh_from` did not exist before this round.
     /// Iteration stops once a step would lower chi2 by less than a tenth of `tolerance` (the
     /// absolute decrease tolerance), or once no variable needed relinearising (the linear
-    /// model's optimum is then reached exactly).
+    /// model's optimum is then reached exactly). At the end, variables that moved more than
+    /// `exact_threshold` from their linearisation point are relinearised.
     #[allow(clippy::too_many_arguments)]
     fn solve_region(
         &mut self,
@@ -826,6 +848,7 @@ impl LocalEngine {
         region_epoch: u32,
         fresh_from: usize,
         tolerance: f64,
+        exact_threshold: f64,
         undo: &mut Undo,
     ) -> Result<RoundReport, EstimationError> {
         let mut round = self.round(factors, values, region, region_epoch, undo)?;
@@ -835,15 +858,20 @@ impl LocalEngine {
             chi2_delta: 0.0,
             converged: false,
         };
+        // Variables that lazy rounds left further than this round's threshold from their
+        // linearisation point start from fresh linearisations (else a strict round, `settle`,
+        // would find the stale linear model already at its optimum and stop there).
+        report.relinearized += self.relinearize_moved(
+            factors,
+            values,
+            &mut round,
+            params.relinearize_threshold,
+            undo,
+        )?;
         self.update_model(&mut round);
-        // chi2 at the start: the stored values for existing factors, the model at x (not at θ:
-        // the two differ to first order in x ⊖ θ) for new ones.
-        let chi2_start: f64 = round
-            .fidx
-            .iter()
-            .zip(&round.chi2)
-            .map(|(&i, c)| if i < fresh_from { self.chi2_now[i] } else { *c })
-            .sum();
+        // chi2 at the start, as bookkept (new factors: their own chi2 at x, from `add_factors`),
+        // so the reported chi2 is the sum of what `chi2_now` holds, with no drift between them.
+        let chi2_start: f64 = round.fidx.iter().map(|&i| self.chi2_now[i]).sum();
         let first = self.boundary_terms(&round, fresh_from);
 
         // The region's blocks of each factor, in the order `assemble` pushes their Jacobians.
@@ -964,7 +992,7 @@ impl LocalEngine {
         }
         // Exact at the end of the round: relinearise whatever moved more than a hair.
         report.relinearized +=
-            self.relinearize_moved(factors, values, &mut round, EXACT_THRESHOLD, undo)?;
+            self.relinearize_moved(factors, values, &mut round, exact_threshold, undo)?;
         self.update_model(&mut round);
         for (pos, &i) in round.fidx.iter().enumerate() {
             undo.chi2.push((i, self.chi2_now[i]));

@@ -16,6 +16,7 @@
 //! local engine stops early and bookkeeps what it leaves (`UpdateReport::remainder_chi2`);
 //! [`Smoother::settle`] then solves the whole graph to the batch optimum when the caller needs it.
 //! Faster per update, at a measured distance from the optimum in between (`bench smoother`).
+//! `lazy_relinearization` (with a threshold like iSAM2's 0.1) goes further the same way.
 //!
 //! A failed update (singular system, bad input) returns the error and leaves the smoother exactly
 //! as it was before the call.
@@ -68,6 +69,13 @@ pub struct SmootherParams {
     /// moves more than this (tangent ∞-norm) from its linearisation point; until then its linear
     /// model stands in for it.
     pub relinearize_threshold: f64,
+    /// [`Engine::Local`]: relinearise only past `relinearize_threshold`, ever (iSAM2's rule).
+    /// `false` (default): every update also ends by relinearising each variable that moved at
+    /// all (more than 1e-6), so its chi2 and the gradients it bookkeeps are the factors' own.
+    /// `true` leaves variables that moved less than the threshold on their linear models: an
+    /// update then ends at the optimum of those models, which is cheaper on small graphs and at
+    /// loop closures. [`Smoother::settle`] relinearises exactly either way.
+    pub lazy_relinearization: bool,
     /// [`Engine::Local`]: bounded updates. `Some(n)`: an update re-solves at most about `n`
     /// variables (the new ones and their neighbours first, then the largest remainders), and
     /// whatever is left outside stays bookkept as pending until a later update reaches it or
@@ -86,6 +94,7 @@ impl Default for SmootherParams {
             local_hops: 1,
             decrease_tolerance: 1e-9,
             relinearize_threshold: 1e-4,
+            lazy_relinearization: false,
             max_region_variables: None,
         }
     }
@@ -234,12 +243,10 @@ impl Smoother {
         n_old: usize,
         new_keys: &[Key],
     ) -> Result<UpdateReport, EstimationError> {
-        let mut chi2_before = self.chi2;
-        for f in &self.factors[n_old..] {
-            chi2_before += f.chi2(&self.values)?;
-        }
-        self.local
-            .add_factors(&self.factors, n_old, new_keys, &self.values)?;
+        let chi2_before = self.chi2
+            + self
+                .local
+                .add_factors(&self.factors, n_old, new_keys, &self.values)?;
         let mut undo = local::Undo::default();
         match self.local.optimize(
             &self.params,

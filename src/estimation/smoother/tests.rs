@@ -351,6 +351,57 @@ fn bounded_updates_stay_small_and_settle_reaches_the_batch_optimum() {
     assert!((again.chi2_after - again.chi2_before).abs() <= 1e-9 * exact);
 }
 
+/// Lazy relinearisation relinearises less than exact updates, its bookkept chi2 stays that of
+/// its linear models (the sum over factors, no drift), and `settle` still ends at the batch
+/// optimum with the factors' own chi2.
+#[test]
+fn lazy_relinearization_relinearizes_less_and_settles_at_the_batch_optimum() {
+    let seq = OnlineSequence::generate(&small_params(70)).unwrap();
+    let go = |lazy: bool| {
+        let mut s = Smoother::new(SmootherParams {
+            relinearize_threshold: if lazy { 0.1 } else { 1e-4 },
+            lazy_relinearization: lazy,
+            ..SmootherParams::default()
+        });
+        let mut relinearized = 0;
+        for step in &seq.steps {
+            let init = step.initial_values_from(s.estimate(), &seq.camera);
+            relinearized += s.update(step.factors(), init).unwrap().relinearized_factors;
+        }
+        (s, relinearized)
+    };
+    let (mut lazy, lazy_count) = go(true);
+    let (_, exact_count) = go(false);
+    assert!(
+        2 * lazy_count < exact_count,
+        "lazy relinearised {lazy_count} factors, exact {exact_count}"
+    );
+    let mut all: Vec<Box<dyn Factor>> = Vec::new();
+    let mut start = Values::new();
+    for step in &seq.steps {
+        all.extend(step.factors());
+        for (k, v) in step
+            .initial_values_from(lazy.estimate(), &seq.camera)
+            .iter()
+        {
+            if !start.contains(k) {
+                start.insert_variable(k, v.clone());
+            }
+        }
+    }
+    // Linear models differ from the factors: the estimate is near the optimum, not at it.
+    let (_, batch_chi2) = dense_batch(&all, lazy.estimate());
+    let own = total_chi2(&all, lazy.estimate()).unwrap();
+    assert!(own >= batch_chi2 * (1.0 - 1e-12));
+    lazy.settle().unwrap();
+    let exact = total_chi2(&all, lazy.estimate()).unwrap();
+    assert!(
+        (exact - batch_chi2).abs() / batch_chi2 < 1e-9,
+        "settled at {exact}, batch {batch_chi2}"
+    );
+    assert!((lazy.chi2() - exact).abs() <= 1e-9 * exact);
+}
+
 /// `settle` after unbounded updates changes nothing that matters: they are at the optimum.
 #[test]
 fn settle_after_exact_updates_is_a_no_op() {
