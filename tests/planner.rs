@@ -530,13 +530,6 @@ fn east_west_belief() -> (
     Key,
 ) {
     let params = PlannerParams::default();
-    let spec = MapSpec {
-        keyframes: 2,
-        landmarks: 0,
-        area_m: 10.0,
-        ..Default::default()
-    };
-    let _ = spec;
     // Build a line of keyframes flying east towards a landmark at (50, 0, 0).
     let mut values = Values::new();
     let mut factors = Vec::new();
