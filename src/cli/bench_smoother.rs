@@ -77,6 +77,9 @@ pub struct BenchSmootherArgs {
     /// once it has moved this far from its linearisation point (see `solve --help`).
     #[arg(long, value_name = "F")]
     pub relinearize_threshold: Option<f64>,
+    /// Online smoother: rings of neighbours follow at most N of each variable's newest factors.
+    #[arg(long, value_name = "N")]
+    pub ring_factors: Option<usize>,
 }
 
 #[derive(serde::Serialize)]
@@ -124,6 +127,8 @@ struct OnlineRow {
     /// Set when relinearisation was lazy, with this threshold.
     #[serde(skip_serializing_if = "Option::is_none")]
     lazy_relinearize_threshold: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ring_factors: Option<usize>,
     /// One `Smoother::settle` after the last update: its time and where it ends.
     settle_ms: f64,
     chi2_gap_rel_settled: f64,
@@ -283,6 +288,10 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             smoother.relinearize_threshold = t;
             smoother.lazy_relinearization = true;
         }
+        if let Some(n) = args.ring_factors {
+            anyhow::ensure!(n >= 1, "--ring-factors must be >= 1, got {n}");
+        }
+        smoother.ring_factors = args.ring_factors;
         let decrease_tolerance = smoother.decrease_tolerance;
         let run =
             run_online(&params, smoother, &[1000, n], &mut clock).context("online sequence")?;
@@ -325,6 +334,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             decrease_tolerance,
             max_region_variables: args.max_region,
             lazy_relinearize_threshold: args.relinearize_threshold,
+            ring_factors: args.ring_factors,
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {
@@ -423,7 +433,10 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
                 .unwrap_or_default(),
             o.lazy_relinearize_threshold
                 .map(|t| format!(", lazy relinearisation past {t}"))
-                .unwrap_or_default(),
+                .unwrap_or_default()
+                + &o.ring_factors
+                    .map(|n| format!(", rings through the newest {n} factors"))
+                    .unwrap_or_default(),
             o.total_s,
             o.max_ms
         )?;

@@ -101,6 +101,10 @@ pub struct SolveArgs {
     /// batch optimum. Without it every update relinearises whatever moved.
     #[arg(long, value_name = "F")]
     pub relinearize_threshold: Option<f64>,
+    /// Local engine: a ring of neighbours follows at most N of each variable's newest factors
+    /// (a landmark's latest observers; the rest are bookkept like any remainder).
+    #[arg(long, value_name = "N")]
+    pub ring_factors: Option<usize>,
     /// Gauge prior on the first pose at its initial value, this sigma on every tangent component.
     #[arg(long, value_name = "S")]
     pub prior_sigma: Option<f64>,
@@ -179,6 +183,9 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
     if args.max_region == Some(0) {
         bail!("--max-region must be at least 1");
     }
+    if args.ring_factors == Some(0) {
+        bail!("--ring-factors must be at least 1");
+    }
     let dataset = Dataset::load(&args.file)?;
     let marginal = match args.marginal.as_deref() {
         None => None,
@@ -227,6 +234,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
                 .relinearize_threshold
                 .unwrap_or(SmootherParams::default().relinearize_threshold),
             lazy_relinearization: args.relinearize_threshold.is_some(),
+            ring_factors: args.ring_factors,
             ..SmootherParams::default()
         },
     };

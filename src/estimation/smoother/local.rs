@@ -368,12 +368,14 @@ impl LocalEngine {
 
     /// Adds `seeds` and `hops` rings of their neighbours to the region marked with `epoch`,
     /// rings only while the region holds fewer than `limit` variables (seeds always join). A
-    /// variable's factors are walked newest first, so a ring cut short keeps the recent part.
+    /// variable's factors are walked newest first, at most `ring_factors` of them, so a ring cut
+    /// short keeps the recent part.
     fn expand(
         &mut self,
         seeds: &[u32],
         hops: usize,
         limit: usize,
+        ring_factors: usize,
         epoch: u32,
         region: &mut Vec<u32>,
     ) {
@@ -388,7 +390,12 @@ impl LocalEngine {
         'rings: for _ in 0..hops {
             let mut next = Vec::new();
             for &v in &frontier {
-                for &f in self.vars[v as usize].factors.iter().rev() {
+                for &f in self.vars[v as usize]
+                    .factors
+                    .iter()
+                    .rev()
+                    .take(ring_factors)
+                {
                     for &n in &self.factor_vars[f as usize] {
                         if region.len() >= limit {
                             break 'rings;
@@ -434,14 +441,15 @@ impl LocalEngine {
         // Bounded updates spend at most half their budget on the neighbourhood of the new
         // factors, so the rest can go to the largest remainders left by earlier updates.
         let cap = params.max_region_variables.unwrap_or(usize::MAX).max(1);
-        self.expand(&seeds, hops, cap / 2, region_epoch, &mut region);
+        let ring = params.ring_factors.unwrap_or(usize::MAX);
+        self.expand(&seeds, hops, cap / 2, ring, region_epoch, &mut region);
         if cap < usize::MAX {
             let top: Vec<u32> = self
                 .largest_pending(cap.saturating_sub(region.len()), region_epoch)
                 .into_iter()
                 .map(|(_, v)| v)
                 .collect();
-            self.expand(&top, 0, usize::MAX, region_epoch, &mut region);
+            self.expand(&top, 0, usize::MAX, ring, region_epoch, &mut region);
         }
         let mut report = LocalReport::default();
         let mut fresh_from = first_new;
@@ -486,12 +494,12 @@ impl LocalEngine {
             hops = (hops * GROW_HOPS).max(1);
             // Region marks stay valid across rounds (same epoch), so growth only adds.
             violators.truncate(cap - region.len());
-            self.expand(&violators, hops, cap, region_epoch, &mut region);
+            self.expand(&violators, hops, cap, ring, region_epoch, &mut region);
             if region.len() * WHOLE_GRAPH_DIVISOR >= self.vars.len() && self.vars.len() <= cap {
                 // A disturbance this wide (a loop closure) reaches the whole graph in a few more
                 // rounds; one round on everything costs less than those.
                 let all: Vec<u32> = (0..self.vars.len() as u32).collect();
-                self.expand(&all, 0, usize::MAX, region_epoch, &mut region);
+                self.expand(&all, 0, usize::MAX, ring, region_epoch, &mut region);
             }
         }
     }

@@ -76,6 +76,12 @@ pub struct SmootherParams {
     /// update then ends at the optimum of those models, which is cheaper on small graphs and at
     /// loop closures. [`Smoother::settle`] relinearises exactly either way.
     pub lazy_relinearization: bool,
+    /// [`Engine::Local`]: a ring of neighbours follows at most this many of each variable's
+    /// newest factors (for a landmark: its latest observers, not every pose that ever saw it).
+    /// Variables left out are bookkept like any other remainder and join the region once it
+    /// exceeds the tolerance; on revisits this keeps regions from growing with the number of
+    /// laps. `None` (default): every factor.
+    pub ring_factors: Option<usize>,
     /// [`Engine::Local`]: bounded updates. `Some(n)`: an update re-solves at most about `n`
     /// variables (the new ones and their neighbours first, then the largest remainders), and
     /// whatever is left outside stays bookkept as pending until a later update reaches it or
@@ -95,6 +101,7 @@ impl Default for SmootherParams {
             decrease_tolerance: 1e-9,
             relinearize_threshold: 1e-4,
             lazy_relinearization: false,
+            ring_factors: None,
             max_region_variables: None,
         }
     }

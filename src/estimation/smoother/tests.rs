@@ -69,12 +69,11 @@ fn run(engine: Engine, seq: &OnlineSequence, upto: usize) -> Smoother {
     s
 }
 
-fn check_matches_batch_every_step(engine: Engine) {
+/// Returns the variables re-solved, summed over the updates.
+fn check_matches_batch_every_step(params: SmootherParams) -> usize {
     let seq = OnlineSequence::generate(&small_params(70)).unwrap();
-    let mut s = Smoother::new(SmootherParams {
-        engine,
-        ..SmootherParams::default()
-    });
+    let mut s = Smoother::new(params);
+    let mut resolved = 0;
     let mut all: Vec<Box<dyn Factor>> = Vec::new();
     let mut batch_start = Values::new();
     for step in &seq.steps {
@@ -84,6 +83,7 @@ fn check_matches_batch_every_step(engine: Engine) {
         }
         all.extend(step.factors());
         let report = s.update(step.factors(), init).unwrap();
+        resolved += report.reeliminated_variables;
         // The batch solve starts from its own previous optimum plus the new initial values.
         let (batch, batch_chi2) = dense_batch(&all, &batch_start);
         batch_start = batch;
@@ -118,11 +118,19 @@ fn check_matches_batch_every_step(engine: Engine) {
         s.chi2(),
         cold_chi2
     );
+    resolved
+}
+
+fn engine_params(engine: Engine) -> SmootherParams {
+    SmootherParams {
+        engine,
+        ..SmootherParams::default()
+    }
 }
 
 #[test]
 fn refactor_engine_matches_dense_batch_after_every_step() {
-    check_matches_batch_every_step(Engine::Refactor);
+    check_matches_batch_every_step(engine_params(Engine::Refactor));
 }
 
 fn check_deterministic(engine: Engine) {
@@ -223,7 +231,23 @@ fn refactor_engine_marginals_match_dense_inverse() {
 
 #[test]
 fn local_engine_matches_dense_batch_after_every_step() {
-    check_matches_batch_every_step(Engine::Local);
+    check_matches_batch_every_step(engine_params(Engine::Local));
+}
+
+/// Rings cut to each variable's two newest factors: what they leave out is bookkept and joins
+/// when it matters, so exact updates still end at the batch optimum every step, and fewer
+/// variables are re-solved.
+#[test]
+fn local_engine_with_short_rings_matches_dense_batch_after_every_step() {
+    let short = check_matches_batch_every_step(SmootherParams {
+        ring_factors: Some(2),
+        ..SmootherParams::default()
+    });
+    let full = check_matches_batch_every_step(SmootherParams::default());
+    assert!(
+        short < full,
+        "re-solved: short rings {short}, full rings {full}"
+    );
 }
 
 #[test]
