@@ -315,6 +315,21 @@ struct Summary {
     step_ms_max: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     settle_ms: Option<f64>,
+    /// With --incremental: the smoother settings the run used, so a figure can be reproduced.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    smoother: Option<SmootherSummary>,
+}
+
+#[derive(serde::Serialize)]
+struct SmootherSummary {
+    engine: &'static str,
+    decrease_tolerance: f64,
+    relinearize_threshold: f64,
+    lazy_relinearization: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ring_factors: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    max_region_variables: Option<usize>,
 }
 
 fn tangent_order(values: &Values, key: Key) -> &'static str {
@@ -367,6 +382,20 @@ impl Summary {
             step_ms_p99: incremental.then(|| percentile(&step_ms, 0.99)),
             step_ms_max: incremental.then(|| step_ms.iter().copied().fold(0.0, f64::max)),
             settle_ms: incremental.then_some(o.settle_s * 1e3),
+            smoother: incremental.then(|| {
+                let p = &options.smoother;
+                SmootherSummary {
+                    engine: match p.engine {
+                        Engine::Local => "local",
+                        Engine::Refactor => "refactor",
+                    },
+                    decrease_tolerance: p.decrease_tolerance,
+                    relinearize_threshold: p.relinearize_threshold,
+                    lazy_relinearization: p.lazy_relinearization,
+                    ring_factors: p.ring_factors,
+                    max_region_variables: p.max_region_variables,
+                }
+            }),
         }
     }
 
