@@ -132,9 +132,9 @@ pub(crate) struct LocalEngine {
     epoch: u32,
 }
 
-/// A variable's state before an update touched it: linearisation point, pending gradient,
-/// diagonal Hessian block.
-type SavedVar = (Variable, Option<Pending>, Option<DMatrix<f64>>);
+/// A variable's state before an update touched it: linearisation point and diagonal Hessian
+/// block (pending gradients have a log of their own).
+type SavedVar = (Variable, Option<DMatrix<f64>>);
 
 /// What an update changed, to restore if it fails. The factor logs hold every overwritten
 /// entry in order, so restoring them backwards leaves each at its oldest value (no lookups, and
@@ -143,6 +143,8 @@ type SavedVar = (Variable, Option<Pending>, Option<DMatrix<f64>>);
 pub(crate) struct Undo {
     pub values: BTreeMap<Key, Variable>,
     vars: BTreeMap<u32, SavedVar>,
+    /// Every pending gradient replaced, moved here (a boundary variable's costs no clone).
+    pending: Vec<(u32, Option<Pending>)>,
     cache: Vec<(usize, Option<Cached>)>,
     chi2: Vec<(usize, f64)>,
 }
@@ -188,6 +190,50 @@ fn gemv_acc(y: &mut [f64], a: &DMatrix<f64>, x: &[f64]) {
             }
         }
     }
+}
+
+/// `gᵀ D⁻¹ g` for a symmetric `D` (infinite if `D` is not positive definite), without
+/// allocating for the small blocks of variables (up to 8×8): it runs once per boundary
+/// variable per round.
+fn inverse_quadratic_form(d: &DMatrix<f64>, g: &DVector<f64>) -> f64 {
+    const MAX: usize = 8;
+    let n = g.len();
+    if n > MAX || d.nrows() != n || d.ncols() != n {
+        return match d.clone().cholesky() {
+            Some(c) => g.dot(&c.solve(g)),
+            None => f64::INFINITY,
+        };
+    }
+    // D = L Lᵀ in place (lower triangle), then gᵀ D⁻¹ g = ‖L⁻¹ g‖².
+    let mut l = [0.0; MAX * MAX];
+    for j in 0..n {
+        for i in j..n {
+            let mut sum = d[(i, j)];
+            for k in 0..j {
+                sum -= l[i * MAX + k] * l[j * MAX + k];
+            }
+            if i == j {
+                // Also catches NaN.
+                if sum.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+                    return f64::INFINITY;
+                }
+                l[j * MAX + j] = sum.sqrt();
+            } else {
+                l[i * MAX + j] = sum / l[j * MAX + j];
+            }
+        }
+    }
+    let mut y = [0.0; MAX];
+    let mut total = 0.0;
+    for i in 0..n {
+        let mut sum = g[i];
+        for k in 0..i {
+            sum -= l[i * MAX + k] * y[k];
+        }
+        y[i] = sum / l[i * MAX + i];
+        total += y[i] * y[i];
+    }
+    total
 }
 
 /// `g += Aᵀ r` for a column-major `A`.
@@ -311,11 +357,15 @@ impl LocalEngine {
 
     /// Restores the bookkeeping an update changed (values are restored by the caller).
     pub(crate) fn restore(&mut self, undo: Undo) {
-        for (v, (theta, pending, h)) in undo.vars {
+        for (v, (theta, h)) in undo.vars {
             if let Some(var) = self.vars.get_mut(v as usize) {
                 self.theta_values.insert_variable(var.key, theta.clone());
                 var.theta = theta;
                 var.hessian_diagonal = h;
+            }
+        }
+        for (v, pending) in undo.pending.into_iter().rev() {
+            if let Some(var) = self.vars.get_mut(v as usize) {
                 if pending.is_some() {
                     self.pending.insert(v);
                 } else {
@@ -348,22 +398,18 @@ impl LocalEngine {
     fn save_var(&self, undo: &mut Undo, v: u32) {
         undo.vars.entry(v).or_insert_with(|| {
             let var = &self.vars[v as usize];
-            (
-                var.theta.clone(),
-                var.pending.clone(),
-                var.hessian_diagonal.clone(),
-            )
+            (var.theta.clone(), var.hessian_diagonal.clone())
         });
     }
 
     fn set_pending(&mut self, undo: &mut Undo, v: u32, value: Option<Pending>) {
-        self.save_var(undo, v);
         if value.is_some() {
             self.pending.insert(v);
         } else {
             self.pending.remove(&v);
         }
-        self.vars[v as usize].pending = value;
+        let old = std::mem::replace(&mut self.vars[v as usize].pending, value);
+        undo.pending.push((v, old));
     }
 
     /// Adds `seeds` and `hops` rings of their neighbours to the region marked with `epoch`,
@@ -596,11 +642,11 @@ impl LocalEngine {
     ) -> Result<f64, EstimationError> {
         for v in 0..self.vars.len() as u32 {
             self.move_theta(v, values, undo)?;
-            let var = &mut self.vars[v as usize];
-            var.pending = None;
-            var.hessian_diagonal = None;
+            if self.vars[v as usize].pending.is_some() {
+                self.set_pending(undo, v, None);
+            }
+            self.vars[v as usize].hessian_diagonal = None;
         }
-        self.pending.clear();
         let all: Vec<usize> = (0..factors.len()).collect();
         self.linearize(factors, &all, undo)?;
         let mut total = 0.0;
@@ -700,14 +746,21 @@ impl LocalEngine {
     }
 
     /// Per boundary slot (index into `touched` minus the region's length): Σ J_kᵀ r over the
-    /// region's factors with index below `below`, and Σ J_kᵀ J_k.
-    fn boundary_terms(&self, round: &Round, below: usize) -> Vec<(DVector<f64>, DMatrix<f64>)> {
+    /// region's factors with index below `below`, and Σ J_kᵀ J_k where `with_hessian` says so
+    /// (empty elsewhere: most boundary variables have a diagonal block from their last solve).
+    fn boundary_terms(
+        &self,
+        round: &Round,
+        below: usize,
+        with_hessian: impl Fn(u32) -> bool,
+    ) -> Vec<(DVector<f64>, DMatrix<f64>)> {
         let nr = round.region.len();
         let mut out: Vec<(DVector<f64>, DMatrix<f64>)> = round.touched[nr..]
             .iter()
             .map(|&v| {
                 let d = self.vars[v as usize].theta.dim();
-                (DVector::zeros(d), DMatrix::zeros(d, d))
+                let h = if with_hessian(v) { d } else { 0 };
+                (DVector::zeros(d), DMatrix::zeros(h, h))
             })
             .collect();
         for (pos, &i) in round.fidx.iter().enumerate() {
@@ -725,7 +778,9 @@ impl LocalEngine {
                 }
                 let e = &mut out[slot - nr];
                 gemv_tr_acc(&mut e.0, j, r);
-                e.1.gemm_tr(1.0, j, j, 1.0);
+                if e.1.nrows() > 0 {
+                    e.1.gemm_tr(1.0, j, j, 1.0);
+                }
             }
         }
         out
@@ -880,7 +935,7 @@ impl LocalEngine {
         // chi2 at the start, as bookkept (new factors: their own chi2 at x, from `add_factors`),
         // so the reported chi2 is the sum of what `chi2_now` holds, with no drift between them.
         let chi2_start: f64 = round.fidx.iter().map(|&i| self.chi2_now[i]).sum();
-        let first = self.boundary_terms(&round, fresh_from);
+        let first = self.boundary_terms(&round, fresh_from, |_| false);
 
         // The region's blocks of each factor, in the order `assemble` pushes their Jacobians.
         let nr = region.len();
@@ -1036,7 +1091,12 @@ impl LocalEngine {
             self.vars[v as usize].hessian_diagonal = h;
         }
         // Boundary: gradient = what was pending + (last − first) contributions of region factors.
-        let last = self.boundary_terms(&round, usize::MAX);
+        let last = self.boundary_terms(&round, usize::MAX, |v| {
+            let var = &self.vars[v as usize];
+            var.hessian_diagonal
+                .as_ref()
+                .is_none_or(|h| h.nrows() != var.theta.dim())
+        });
         for (b, (g_last, h_partial)) in last.into_iter().enumerate() {
             let v = round.touched[nr + b];
             let var = &self.vars[v as usize];
@@ -1053,15 +1113,36 @@ impl LocalEngine {
                 .as_ref()
                 .filter(|h| h.nrows() == g.len())
                 .unwrap_or(&h_partial);
-            let decrease = match d.clone().cholesky() {
-                Some(c) => g.dot(&c.solve(&g)),
-                None => f64::INFINITY,
-            };
+            let decrease = inverse_quadratic_form(d, &g);
             let value = (decrease > FORGET * tolerance).then_some(Pending { g, decrease });
             if value.is_some() || had {
                 self.set_pending(undo, v, value);
             }
         }
         Ok(report)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The stack Cholesky agrees with nalgebra's and refuses what is not positive definite.
+    #[test]
+    fn inverse_quadratic_form_matches_a_dense_solve() {
+        for n in [1, 3, 4, 6, 9] {
+            let m = DMatrix::from_fn(n, n, |r, c| ((r * 7 + c * 3) % 5) as f64 - 1.5);
+            let d = &m * m.transpose() + DMatrix::identity(n, n) * 0.5;
+            let g = DVector::from_fn(n, |i, _| i as f64 - 1.2);
+            let want = g.dot(&d.clone().cholesky().unwrap().solve(&g));
+            let got = inverse_quadratic_form(&d, &g);
+            assert!(
+                (got - want).abs() <= 1e-12 * want.abs(),
+                "n {n}: {got} vs {want}"
+            );
+        }
+        let indefinite = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+        let g = DVector::from_column_slice(&[1.0, 0.0]);
+        assert_eq!(inverse_quadratic_form(&indefinite, &g), f64::INFINITY);
     }
 }
