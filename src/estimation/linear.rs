@@ -555,6 +555,42 @@ impl NormalEquations {
         Ok(())
     }
 
+    /// Recomputes only `rhs` and `Σ‖b‖²` from the same factors as [`Self::reassemble_from`],
+    /// keeping `H`: exact when the Jacobians have not changed since `H` was assembled (a
+    /// Gauss-Newton step that relinearised nothing moves only the residuals).
+    pub fn reassemble_rhs_from<'s>(
+        &mut self,
+        pattern: &BlockPattern,
+        n_factors: usize,
+        mut factor: impl FnMut(usize, &mut Vec<&'s DMatrix<f64>>) -> &'s [f64],
+    ) -> Result<(), EstimationError> {
+        if n_factors != pattern.n_factors() || self.h.len() != pattern.nnz() {
+            return Err(EstimationError::Invalid(format!(
+                "right-hand side of {n_factors} factors for equations assembled from {}",
+                pattern.n_factors()
+            )));
+        }
+        self.rhs.clear();
+        self.rhs.resize(pattern.dim(), 0.0);
+        self.b_squared = 0.0;
+        let layout = &pattern.layout;
+        let mut jacobians: Vec<&'s DMatrix<f64>> = Vec::with_capacity(8);
+        for f in 0..n_factors {
+            jacobians.clear();
+            let b = factor(f, &mut jacobians);
+            let m = b.len();
+            self.b_squared += b.iter().map(|v| v * v).sum::<f64>();
+            for (jac, &blk) in jacobians.iter().zip(pattern.blocks_of(f)) {
+                let o = layout.offset(blk as usize);
+                let a = jac.as_slice();
+                for c in 0..jac.ncols() {
+                    self.rhs[o + c] -= dot(&a[c * m..(c + 1) * m], b);
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// The diagonal of `H` (for diagonal damping).
     pub fn diagonal(&self, pattern: &BlockPattern) -> Vec<f64> {
         (0..pattern.dim())
@@ -1044,6 +1080,28 @@ mod tests {
             assert!((DVector::from_vec(ne.rhs.clone()) - &g).abs().max() < 1e-12);
             let b2: f64 = factors.iter().map(|f| f.b.norm_squared()).sum();
             assert!((ne.b_squared - b2).abs() < 1e-12);
+            // New residuals, same Jacobians: the right-hand side alone follows them, H stays.
+            let mut moved = factors.clone();
+            for (i, f) in moved.iter_mut().enumerate() {
+                f.b = lf(&f.keys, f.b.len(), 100 + i as u64).b;
+            }
+            let mut rhs_only = ne.clone();
+            rhs_only
+                .reassemble_rhs_from(&pattern, moved.len(), |f, jacobians| {
+                    jacobians.extend(moved[f].jacobians.iter());
+                    moved[f].b.as_slice()
+                })
+                .unwrap();
+            let full = NormalEquations::assemble(&pattern, &moved).unwrap();
+            assert_eq!(rhs_only.h, ne.h);
+            assert!((&h - to_dense_lower(&pattern, &full.h)).abs().max() < 1e-12);
+            let drift = rhs_only
+                .rhs
+                .iter()
+                .zip(&full.rhs)
+                .map(|(a, b)| (a - b).abs());
+            assert!(drift.fold(0.0, f64::max) < 1e-12);
+            assert!((rhs_only.b_squared - full.b_squared).abs() < 1e-12);
         }
     }
 

@@ -874,15 +874,17 @@ impl LocalEngine {
     }
 
     /// The region's normal equations from the cached Jacobians of its variables and the model
-    /// residuals of the round.
-    fn assemble(
-        &self,
+    /// residuals of the round; with `rhs_only`, only the right-hand side (the Jacobians are
+    /// those `H` was assembled from).
+    fn assemble<'a>(
+        &'a self,
         ne: &mut NormalEquations,
         system: &LinearSystem,
-        round: &Round,
+        round: &'a Round,
+        rhs_only: bool,
     ) -> Result<(), EstimationError> {
         let nr = round.region.len();
-        ne.reassemble_from(&system.pattern, round.fidx.len(), |pos, jacobians| {
+        let factor = |pos: usize, jacobians: &mut Vec<&'a DMatrix<f64>>| -> &'a [f64] {
             let c = self.cache[round.fidx[pos]]
                 .as_ref()
                 .expect("region factors are linearised");
@@ -892,7 +894,12 @@ impl LocalEngine {
                 }
             }
             round.b_of(pos)
-        })
+        };
+        if rhs_only {
+            ne.reassemble_rhs_from(&system.pattern, round.fidx.len(), factor)
+        } else {
+            ne.reassemble_from(&system.pattern, round.fidx.len(), factor)
+        }
     }
 
     /// Gauss-Newton on `region` with every other variable fixed, then the boundary's pending
@@ -974,7 +981,7 @@ impl LocalEngine {
         }
         let mut chi2: f64 = round.chi2.iter().sum();
         let mut ne = NormalEquations::empty();
-        self.assemble(&mut ne, &system, &round)?;
+        self.assemble(&mut ne, &system, &round, false)?;
         let mut factored = false;
         while report.iterations < params.max_iterations {
             if !factored {
@@ -1047,16 +1054,20 @@ impl LocalEngine {
             };
             let decrease = chi2 - c;
             chi2 = c;
-            self.assemble(&mut ne, &system, &round)?;
+            // Nothing relinearised: the Jacobians, hence H and its factorisation, still hold.
+            self.assemble(&mut ne, &system, &round, relinearized == 0)?;
             factored = factored && relinearized == 0;
             if decrease.abs() <= params.relative_chi2_tolerance * chi2.max(1e-300) {
                 break;
             }
         }
-        // Exact at the end of the round: relinearise whatever moved more than a hair.
-        report.relinearized +=
-            self.relinearize_moved(factors, values, &mut round, exact_threshold, undo)?;
-        self.update_model(&mut round);
+        // Exact at the end of the round: relinearise whatever moved more than a hair (if
+        // nothing was, the model residuals of the last step are current).
+        let at_end = self.relinearize_moved(factors, values, &mut round, exact_threshold, undo)?;
+        report.relinearized += at_end;
+        if at_end > 0 {
+            self.update_model(&mut round);
+        }
         for (pos, &i) in round.fidx.iter().enumerate() {
             undo.chi2.push((i, self.chi2_now[i]));
             self.chi2_now[i] = round.chi2[pos];
