@@ -12,7 +12,8 @@
 //! `decrease_tolerance · chi2`, the largest join `R` (with rings of neighbours, four times as
 //! many each round) and the solve goes on from where it stopped; a region past half of the
 //! variables becomes the whole graph. A routine step stays local; a loop closure grows `R` over
-//! the loop in a few rounds. The bookkeeping can underestimate what a loop-wide smooth mode
+//! the loop in a few rounds. With `ring_factors` a ring follows only each variable's newest
+//! factors, so a landmark seen on many laps brings its latest observers, not all of them. The bookkeeping can underestimate what a loop-wide smooth mode
 //! still holds (by ~100× on the benchmark flight), hence the small default tolerance; `bench
 //! smoother` measures the distance from a batch solve.
 //!
