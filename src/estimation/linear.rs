@@ -529,6 +529,10 @@ impl NormalEquations {
                     self.rhs[o + c] -= dot(&a[c * m..(c + 1) * m], b);
                 }
             }
+            if m == 0 {
+                // A factor without rows adds nothing (and `chunks_exact` needs rows).
+                continue;
+            }
             let (s0, s1) = pattern.factor_slot_range[f];
             for slot in &pattern.slots[s0 as usize..s1 as usize] {
                 let ja = jacobians[slot.a as usize];
@@ -536,17 +540,18 @@ impl NormalEquations {
                 let (aa, ab) = (ja.as_slice(), jb.as_slice());
                 let bj = blocks[slot.b as usize] as usize;
                 let (oj, dj) = (layout.offset(bj), layout.block_dim(bj));
-                for c in 0..dj {
+                for (c, colb) in ab.chunks_exact(m).enumerate().take(dj) {
                     let start = pattern.col_ptr[oj + c];
-                    let colb = &ab[c * m..(c + 1) * m];
                     if slot.base == DIAGONAL {
-                        for r in c..dj {
-                            self.h[start + r - c] += dot(&aa[r * m..(r + 1) * m], colb);
+                        let out = &mut self.h[start..start + dj - c];
+                        for (h, cola) in out.iter_mut().zip(aa.chunks_exact(m).skip(c)) {
+                            *h += dot(cola, colb);
                         }
                     } else {
                         let s = start + (dj - c) + slot.base as usize;
-                        for r in 0..ja.ncols() {
-                            self.h[s + r] += dot(&aa[r * m..(r + 1) * m], colb);
+                        let out = &mut self.h[s..s + ja.ncols()];
+                        for (h, cola) in out.iter_mut().zip(aa.chunks_exact(m)) {
+                            *h += dot(cola, colb);
                         }
                     }
                 }
@@ -600,6 +605,27 @@ impl NormalEquations {
 }
 
 fn dot(x: &[f64], y: &[f64]) -> f64 {
+    // Residuals are 1 to 6 rows long; fixed lengths unroll. Same order of additions as the
+    // general case, so the same bits.
+    fn fixed<const N: usize>(x: &[f64], y: &[f64]) -> f64 {
+        let (x, y): (&[f64; N], &[f64; N]) = (x.try_into().unwrap(), y.try_into().unwrap());
+        let mut sum = 0.0;
+        for i in 0..N {
+            sum += x[i] * y[i];
+        }
+        sum
+    }
+    if x.len() == y.len() {
+        match x.len() {
+            1 => return fixed::<1>(x, y),
+            2 => return fixed::<2>(x, y),
+            3 => return fixed::<3>(x, y),
+            4 => return fixed::<4>(x, y),
+            5 => return fixed::<5>(x, y),
+            6 => return fixed::<6>(x, y),
+            _ => {}
+        }
+    }
     x.iter().zip(y).map(|(a, b)| a * b).sum()
 }
 
