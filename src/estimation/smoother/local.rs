@@ -69,6 +69,8 @@ struct Cached {
     linear: LinearFactor,
     /// The factor's own chi2 there (under its loss).
     chi2: f64,
+    /// `‖b‖²` of `linear` (the model's chi2 change is taken against it).
+    b_squared: f64,
 }
 
 /// One variable's state.
@@ -669,7 +671,12 @@ impl LocalEngine {
         let at = &self.theta_values;
         let one = |&i: &usize| -> Result<Cached, EstimationError> {
             let (linear, chi2) = factors[i].linearize_with_chi2(at)?;
-            Ok(Cached { linear, chi2 })
+            let b_squared = linear.b.norm_squared();
+            Ok(Cached {
+                linear,
+                chi2,
+                b_squared,
+            })
         };
         let fresh: Vec<Cached> = if which.len() > PARALLEL_FACTORS {
             which.par_iter().map(one).collect::<Result<_, _>>()?
@@ -720,6 +727,9 @@ impl LocalEngine {
 
     /// Recomputes every factor's model residual and chi2 from the offsets.
     fn update_model(&self, round: &mut Round) {
+        // Which touched variables are off their linearisation point, once (a landmark's offset
+        // is read by every one of its factors).
+        let off: Vec<bool> = round.offset.iter().map(|d| d.amax() > 0.0).collect();
         for pos in 0..round.fidx.len() {
             let c = self.cache[round.fidx[pos]]
                 .as_ref()
@@ -730,16 +740,15 @@ impl LocalEngine {
             b.copy_from_slice(c.linear.b.as_slice());
             let mut moved = false;
             for (&slot, j) in round.slots[s0..s1].iter().zip(&c.linear.jacobians) {
-                let d = &round.offset[slot as usize];
-                if d.amax() > 0.0 {
-                    gemv_acc(b, j, d.as_slice());
+                if off[slot as usize] {
+                    gemv_acc(b, j, round.offset[slot as usize].as_slice());
                     moved = true;
                 }
             }
             // The factor's chi2 at θ plus the model's change (the same as ‖b‖² without a robust
             // kernel; the reweighted quadratic's change with one).
             round.chi2[pos] = if moved {
-                c.chi2 + b.iter().map(|v| v * v).sum::<f64>() - c.linear.b.norm_squared()
+                c.chi2 + b.iter().map(|v| v * v).sum::<f64>() - c.b_squared
             } else {
                 c.chi2
             };
