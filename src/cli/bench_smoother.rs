@@ -15,6 +15,7 @@ use sightline::estimation::synthetic::SyntheticParams;
 use sightline::io::Dataset;
 use sightline::io::pipeline::{InitMode, SolveOptions, percentile, solve_dataset};
 
+use super::smoother_args::SmootherArgs;
 use super::solve::WallClock;
 
 /// Datasets shipped in `tests/data`, smallest first.
@@ -64,22 +65,9 @@ pub struct BenchSmootherArgs {
     /// Keyframes of the online sequence.
     #[arg(long, value_name = "N", default_value_t = 5000)]
     pub online_keyframes: usize,
-    /// The online smoother's decrease tolerance (fraction of chi2 left outside the solved
-    /// region; the smoother's default when absent). Larger is faster and further from the
-    /// batch optimum, which the benchmark reports.
-    #[arg(long, value_name = "F")]
-    pub decrease_tolerance: Option<f64>,
-    /// Bounded online updates: re-solve at most about N variables per update (see
-    /// `SmootherParams::max_region_variables`). The run then ends with a settle, reported.
-    #[arg(long, value_name = "N")]
-    pub max_region: Option<usize>,
-    /// Lazy relinearisation of the online smoother, as iSAM2's: relinearise a variable only
-    /// once it has moved this far from its linearisation point (see `solve --help`).
-    #[arg(long, value_name = "F")]
-    pub relinearize_threshold: Option<f64>,
-    /// Online smoother: rings of neighbours follow at most N of each variable's newest factors.
-    #[arg(long, value_name = "N")]
-    pub ring_factors: Option<usize>,
+    /// The online smoother's options (bounded updates, lazy relinearisation, short rings).
+    #[command(flatten)]
+    pub smoother: SmootherArgs,
 }
 
 #[derive(serde::Serialize)]
@@ -268,30 +256,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         };
         let start = Instant::now();
         let mut clock = || start.elapsed().as_secs_f64();
-        let mut smoother = SmootherParams::default();
-        if let Some(t) = args.decrease_tolerance {
-            anyhow::ensure!(
-                t.is_finite() && t > 0.0,
-                "--decrease-tolerance must be finite and > 0, got {t}"
-            );
-            smoother.decrease_tolerance = t;
-        }
-        if let Some(m) = args.max_region {
-            anyhow::ensure!(m >= 1, "--max-region must be >= 1, got {m}");
-        }
-        smoother.max_region_variables = args.max_region;
-        if let Some(t) = args.relinearize_threshold {
-            anyhow::ensure!(
-                t.is_finite() && t > 0.0,
-                "--relinearize-threshold must be finite and > 0, got {t}"
-            );
-            smoother.relinearize_threshold = t;
-            smoother.lazy_relinearization = true;
-        }
-        if let Some(n) = args.ring_factors {
-            anyhow::ensure!(n >= 1, "--ring-factors must be >= 1, got {n}");
-        }
-        smoother.ring_factors = args.ring_factors;
+        let smoother = args.smoother.apply(SmootherParams::default())?;
         let decrease_tolerance = smoother.decrease_tolerance;
         let run =
             run_online(&params, smoother, &[1000, n], &mut clock).context("online sequence")?;
@@ -332,9 +297,9 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             chi2_gap_rel_1000: gap(1000),
             chi2_gap_rel_end: gap(n),
             decrease_tolerance,
-            max_region_variables: args.max_region,
-            lazy_relinearize_threshold: args.relinearize_threshold,
-            ring_factors: args.ring_factors,
+            max_region_variables: args.smoother.max_region,
+            lazy_relinearize_threshold: args.smoother.relinearize_threshold,
+            ring_factors: args.smoother.ring_factors,
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {

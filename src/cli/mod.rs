@@ -4,6 +4,7 @@ pub mod bench_planner;
 pub mod bench_smoother;
 pub mod scenario;
 pub mod sitl;
+pub mod smoother_args;
 pub mod solve;
 
 use clap::Subcommand;

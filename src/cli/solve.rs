@@ -13,6 +13,8 @@ use sightline::estimation::{Key, Values, Variable};
 use sightline::io::pipeline::{InitMode, SolveOptions, SolveOutcome, percentile, solve_dataset};
 use sightline::io::{Dataset, with_values, write_g2o, write_tum};
 
+use super::smoother_args::SmootherArgs;
+
 /// Batch method.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MethodArg {
@@ -86,25 +88,9 @@ pub struct SolveArgs {
     /// Engine of the incremental smoother (with --incremental).
     #[arg(long, value_enum, default_value = "local")]
     pub engine: EngineArg,
-    /// Local engine: the solved region grows until the chi2 decrease still available outside
-    /// it is at most this fraction of chi2 [default: the smoother's, 1e-9]. Looser is faster
-    /// per update; the run still ends at the batch optimum because it closes with a settle.
-    #[arg(long, value_name = "F")]
-    pub decrease_tolerance: Option<f64>,
-    /// Local engine: re-solve at most about N variables per update (bounded updates; what is
-    /// left waits for later updates or the closing settle).
-    #[arg(long, value_name = "N")]
-    pub max_region: Option<usize>,
-    /// Local engine: lazy relinearisation, as iSAM2's (whose default is 0.1). A variable is
-    /// relinearised only once it has moved this far (tangent ∞-norm) from its linearisation
-    /// point; updates end at the optimum of the linear models, and the closing settle at the
-    /// batch optimum. Without it every update relinearises whatever moved.
-    #[arg(long, value_name = "F")]
-    pub relinearize_threshold: Option<f64>,
-    /// Local engine: a ring of neighbours follows at most N of each variable's newest factors
-    /// (a landmark's latest observers; the rest are bookkept like any remainder).
-    #[arg(long, value_name = "N")]
-    pub ring_factors: Option<usize>,
+    /// Local engine: how each update trades latency for a bookkept remainder.
+    #[command(flatten)]
+    pub smoother: SmootherArgs,
     /// Gauge prior on the first pose at its initial value, this sigma on every tangent component.
     #[arg(long, value_name = "S")]
     pub prior_sigma: Option<f64>,
@@ -170,22 +156,13 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
     if args.stage_poses == 0 {
         bail!("--stage-poses must be at least 1");
     }
-    for (flag, value) in [
-        ("--decrease-tolerance", args.decrease_tolerance),
-        ("--relinearize-threshold", args.relinearize_threshold),
-    ] {
-        if let Some(v) = value
-            && !(v.is_finite() && v > 0.0)
-        {
-            bail!("{flag} must be a finite number > 0, got {v}");
-        }
-    }
-    if args.max_region == Some(0) {
-        bail!("--max-region must be at least 1");
-    }
-    if args.ring_factors == Some(0) {
-        bail!("--ring-factors must be at least 1");
-    }
+    let smoother = args.smoother.apply(SmootherParams {
+        engine: match args.engine {
+            EngineArg::Local => Engine::Local,
+            EngineArg::Refactor => Engine::Refactor,
+        },
+        ..SmootherParams::default()
+    })?;
     let dataset = Dataset::load(&args.file)?;
     let marginal = match args.marginal.as_deref() {
         None => None,
@@ -221,22 +198,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
         stage_iterations: args.stage_iterations,
         marginal,
         max_iterations: args.max_iterations,
-        smoother: SmootherParams {
-            engine: match args.engine {
-                EngineArg::Local => Engine::Local,
-                EngineArg::Refactor => Engine::Refactor,
-            },
-            decrease_tolerance: args
-                .decrease_tolerance
-                .unwrap_or(SmootherParams::default().decrease_tolerance),
-            max_region_variables: args.max_region,
-            relinearize_threshold: args
-                .relinearize_threshold
-                .unwrap_or(SmootherParams::default().relinearize_threshold),
-            lazy_relinearization: args.relinearize_threshold.is_some(),
-            ring_factors: args.ring_factors,
-            ..SmootherParams::default()
-        },
+        smoother,
     };
     let clock = WallClock::new();
     let outcome = solve_dataset(&dataset, &options, &clock).with_context(|| {

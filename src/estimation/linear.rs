@@ -484,7 +484,18 @@ impl NormalEquations {
         &mut self,
         pattern: &BlockPattern,
         n_factors: usize,
+        factor: impl FnMut(usize, &mut Vec<&'s DMatrix<f64>>) -> &'s [f64],
+    ) -> Result<(), EstimationError> {
+        self.assemble_from(pattern, n_factors, factor, true)
+    }
+
+    /// [`Self::reassemble_from`], or with `with_h` false only `rhs` and `Σ‖b‖²`.
+    fn assemble_from<'s>(
+        &mut self,
+        pattern: &BlockPattern,
+        n_factors: usize,
         mut factor: impl FnMut(usize, &mut Vec<&'s DMatrix<f64>>) -> &'s [f64],
+        with_h: bool,
     ) -> Result<(), EstimationError> {
         if n_factors != pattern.n_factors() {
             return Err(EstimationError::Invalid(format!(
@@ -492,8 +503,10 @@ impl NormalEquations {
                 pattern.n_factors()
             )));
         }
-        self.h.clear();
-        self.h.resize(pattern.nnz(), 0.0);
+        if with_h {
+            self.h.clear();
+            self.h.resize(pattern.nnz(), 0.0);
+        }
         self.rhs.clear();
         self.rhs.resize(pattern.dim(), 0.0);
         self.b_squared = 0.0;
@@ -529,8 +542,8 @@ impl NormalEquations {
                     self.rhs[o + c] -= dot(&a[c * m..(c + 1) * m], b);
                 }
             }
-            if m == 0 {
-                // A factor without rows adds nothing (and `chunks_exact` needs rows).
+            if m == 0 || !with_h {
+                // A factor without rows adds nothing to H (and `chunks_exact` needs rows).
                 continue;
             }
             let (s0, s1) = pattern.factor_slot_range[f];
@@ -567,33 +580,14 @@ impl NormalEquations {
         &mut self,
         pattern: &BlockPattern,
         n_factors: usize,
-        mut factor: impl FnMut(usize, &mut Vec<&'s DMatrix<f64>>) -> &'s [f64],
+        factor: impl FnMut(usize, &mut Vec<&'s DMatrix<f64>>) -> &'s [f64],
     ) -> Result<(), EstimationError> {
-        if n_factors != pattern.n_factors() || self.h.len() != pattern.nnz() {
-            return Err(EstimationError::Invalid(format!(
-                "right-hand side of {n_factors} factors for equations assembled from {}",
-                pattern.n_factors()
-            )));
+        if self.h.len() != pattern.nnz() {
+            return Err(EstimationError::Invalid(
+                "right-hand side for equations assembled on another pattern".into(),
+            ));
         }
-        self.rhs.clear();
-        self.rhs.resize(pattern.dim(), 0.0);
-        self.b_squared = 0.0;
-        let layout = &pattern.layout;
-        let mut jacobians: Vec<&'s DMatrix<f64>> = Vec::with_capacity(8);
-        for f in 0..n_factors {
-            jacobians.clear();
-            let b = factor(f, &mut jacobians);
-            let m = b.len();
-            self.b_squared += b.iter().map(|v| v * v).sum::<f64>();
-            for (jac, &blk) in jacobians.iter().zip(pattern.blocks_of(f)) {
-                let o = layout.offset(blk as usize);
-                let a = jac.as_slice();
-                for c in 0..jac.ncols() {
-                    self.rhs[o + c] -= dot(&a[c * m..(c + 1) * m], b);
-                }
-            }
-        }
-        Ok(())
+        self.assemble_from(pattern, n_factors, factor, false)
     }
 
     /// The diagonal of `H` (for diagonal damping).

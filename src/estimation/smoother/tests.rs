@@ -401,19 +401,10 @@ fn lazy_relinearization_relinearizes_less_and_settles_at_the_batch_optimum() {
         "lazy relinearised {lazy_count} factors, exact {exact_count}"
     );
     let mut all: Vec<Box<dyn Factor>> = Vec::new();
-    let mut start = Values::new();
     for step in &seq.steps {
         all.extend(step.factors());
-        for (k, v) in step
-            .initial_values_from(lazy.estimate(), &seq.camera)
-            .iter()
-        {
-            if !start.contains(k) {
-                start.insert_variable(k, v.clone());
-            }
-        }
     }
-    // Linear models differ from the factors: the estimate is near the optimum, not at it.
+    // Lazy updates end at the optimum of linear models, so at or above the batch optimum.
     let (_, batch_chi2) = dense_batch(&all, lazy.estimate());
     let own = total_chi2(&all, lazy.estimate()).unwrap();
     assert!(own >= batch_chi2 * (1.0 - 1e-12));

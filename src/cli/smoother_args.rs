@@ -1,0 +1,63 @@
+//! The online smoother's options, shared by `solve --incremental` and `bench smoother`.
+
+use anyhow::ensure;
+use sightline::estimation::smoother::SmootherParams;
+
+/// Flags that tune `Smoother::update`; each is the smoother's default when absent.
+#[derive(clap::Args, Clone, Debug)]
+pub struct SmootherArgs {
+    /// The solved region grows until the chi2 decrease still available outside it is at most
+    /// this fraction of chi2 [default: the smoother's, 1e-9]. Looser is faster per update, and
+    /// leaves a bookkept remainder for a settle.
+    #[arg(long, value_name = "F")]
+    pub decrease_tolerance: Option<f64>,
+    /// Bounded updates: re-solve at most about N variables per update (what is left waits for
+    /// later updates or a settle).
+    #[arg(long, value_name = "N")]
+    pub max_region: Option<usize>,
+    /// Lazy relinearisation, as iSAM2's (whose default is 0.1): a variable is relinearised only
+    /// once it has moved this far (tangent ∞-norm) from its linearisation point, so updates end
+    /// at the optimum of the linear models and a settle at the batch optimum. Without it every
+    /// update relinearises whatever moved.
+    #[arg(long, value_name = "F")]
+    pub relinearize_threshold: Option<f64>,
+    /// A ring of neighbours follows at most N of each variable's newest factors (a landmark's
+    /// latest observers; the rest are bookkept like any remainder).
+    #[arg(long, value_name = "N")]
+    pub ring_factors: Option<usize>,
+}
+
+impl SmootherArgs {
+    /// `base` with these flags applied; a bad value is an error naming its flag.
+    pub fn apply(&self, base: SmootherParams) -> anyhow::Result<SmootherParams> {
+        for (flag, value) in [
+            ("--decrease-tolerance", self.decrease_tolerance),
+            ("--relinearize-threshold", self.relinearize_threshold),
+        ] {
+            if let Some(v) = value {
+                ensure!(
+                    v.is_finite() && v > 0.0,
+                    "{flag} must be a finite number > 0, got {v}"
+                );
+            }
+        }
+        ensure!(
+            self.max_region != Some(0),
+            "--max-region must be at least 1"
+        );
+        ensure!(
+            self.ring_factors != Some(0),
+            "--ring-factors must be at least 1"
+        );
+        Ok(SmootherParams {
+            decrease_tolerance: self.decrease_tolerance.unwrap_or(base.decrease_tolerance),
+            max_region_variables: self.max_region.or(base.max_region_variables),
+            relinearize_threshold: self
+                .relinearize_threshold
+                .unwrap_or(base.relinearize_threshold),
+            lazy_relinearization: self.relinearize_threshold.is_some() || base.lazy_relinearization,
+            ring_factors: self.ring_factors.or(base.ring_factors),
+            ..base
+        })
+    }
+}
