@@ -900,6 +900,16 @@ impl SparseCholesky {
     }
 }
 
+/// [`LinearSystem::from_blocks`] factorises systems smaller than this simplicially. Their
+/// supernodes are too small for BLAS-3 to pay, and the first supernodal factorisation in a
+/// process costs ~0.5 ms more (faer's GEMM probes the cache sizes from sysfs), which lands on
+/// the first incremental update. Measured with `solve --incremental`: the p99 update on
+/// known_landmark_localization_20 goes from 0.61–0.83 to 0.24–0.34 ms and the median on w100
+/// from 0.033 to 0.017 ms; M3500, sphere2500 and w10000 are unchanged within the noise, and
+/// their whole-graph settles stay supernodal (simplicial everywhere: sphere2500 settle 0.74 s
+/// instead of 0.16–0.24 s).
+pub const SIMPLICIAL_BELOW_DIM: usize = 256;
+
 /// The factorisation variant for an ordering: a block (variable) ordering gives natural
 /// supernodes at least one variable wide, where the supernodal kernel wins even when faer's
 /// flop heuristic would pick simplicial (measured: w10000 numeric factorisation 31 ms vs 129 ms,
@@ -939,8 +949,8 @@ impl LinearSystem {
 
     /// Orders `keys` (block `i` is `keys[i]`, of dimension `dims[i]`) by AMD on the factors'
     /// block lists (flat, factor `f` at `start[f]..start[f + 1]`), builds the pattern with no key
-    /// lookups and runs the symbolic analysis. Returns the system and the order (layout block →
-    /// input block).
+    /// lookups and runs the symbolic analysis (simplicial below [`SIMPLICIAL_BELOW_DIM`]).
+    /// Returns the system and the order (layout block → input block).
     pub fn from_blocks(
         keys: &[Key],
         dims: &[usize],
@@ -958,7 +968,12 @@ impl LinearSystem {
         let mapped: Vec<u32> = blocks.iter().map(|&b| position[b as usize]).collect();
         let pattern = BlockPattern::from_blocks(layout, mapped, start);
         let scalar = ScalarOrdering::Identity;
-        let cholesky = SparseCholesky::analyze_with(&pattern, scalar, variant_for(scalar))?;
+        let variant = if pattern.layout().dim() < SIMPLICIAL_BELOW_DIM {
+            FactorVariant::Simplicial
+        } else {
+            variant_for(scalar)
+        };
+        let cholesky = SparseCholesky::analyze_with(&pattern, scalar, variant)?;
         Ok((LinearSystem { pattern, cholesky }, order))
     }
 
@@ -1075,6 +1090,49 @@ mod tests {
             }
         }
         m
+    }
+
+    /// Small block systems factorise simplicially, large ones supernodally, and both solve.
+    #[test]
+    fn from_blocks_picks_the_variant_by_size_and_solves_either_way() {
+        for n in [10u64, 200] {
+            let k: Vec<Key> = (0..n).map(Key::pose).collect();
+            // A chain with a prior on the first block and a chord every seventh.
+            let mut factors = vec![lf(&[k[0]], 2, 1)];
+            for i in 1..n as usize {
+                factors.push(lf(&[k[i - 1], k[i]], 2, 10 + i as u64));
+                if i >= 7 && i % 7 == 0 {
+                    factors.push(lf(&[k[i - 7], k[i]], 2, 1000 + i as u64));
+                }
+            }
+            let index = |key: &Key| k.iter().position(|x| x == key).unwrap() as u32;
+            let mut blocks = Vec::new();
+            let mut start = vec![0];
+            for f in &factors {
+                blocks.extend(f.keys.iter().map(index));
+                start.push(blocks.len());
+            }
+            let dims = vec![2; n as usize];
+            let (mut system, order) = LinearSystem::from_blocks(&k, &dims, &blocks, start).unwrap();
+            assert_eq!(
+                system.cholesky.is_supernodal(),
+                2 * n as usize >= SIMPLICIAL_BELOW_DIM,
+                "{n} blocks"
+            );
+            // The pattern's factors are the input factors, in input order.
+            let ne = NormalEquations::assemble(&system.pattern, &factors).unwrap();
+            system
+                .cholesky
+                .factorize(&system.pattern, &ne.h, None)
+                .unwrap();
+            let mut x = ne.rhs.clone();
+            system.cholesky.solve_in_place(&mut x).unwrap();
+            let (h, g) = dense(system.pattern.layout(), &factors);
+            let want = h.cholesky().unwrap().solve(&g);
+            let err = (DVector::from_vec(x) - &want).amax();
+            assert!(err < 1e-9 * want.amax().max(1.0), "{n} blocks: {err}");
+            assert_eq!(order.len(), n as usize);
+        }
     }
 
     #[test]
