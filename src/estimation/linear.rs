@@ -667,12 +667,16 @@ pub enum FactorVariant {
     Simplicial,
     /// Dense blocks per supernode (BLAS-3).
     Supernodal,
+    /// One dense `L` (small systems: no symbolic analysis, no sparse bookkeeping; identity
+    /// ordering only).
+    Dense,
 }
 
 /// A sparse `LLᵀ` of the normal equations: faer's symbolic analysis (done once per pattern) and
 /// caller-owned numeric buffers reused by every factorisation.
 pub struct SparseCholesky {
-    symbolic: SymbolicCholesky<usize>,
+    /// `None`: [`FactorVariant::Dense`], with `l_values` the column-major `n × n` factor.
+    symbolic: Option<SymbolicCholesky<usize>>,
     l_values: Vec<f64>,
     mem: MemBuffer,
     par: Par,
@@ -707,9 +711,25 @@ impl SparseCholesky {
         ordering: ScalarOrdering,
         variant: FactorVariant,
     ) -> Result<Self, EstimationError> {
+        let n = pattern.dim();
+        if variant == FactorVariant::Dense {
+            if ordering != ScalarOrdering::Identity {
+                return Err(EstimationError::Invalid(
+                    "a dense Cholesky keeps the layout's order".into(),
+                ));
+            }
+            return Ok(SparseCholesky {
+                symbolic: None,
+                l_values: vec![0.0; n * n],
+                mem: MemBuffer::new(StackReq::EMPTY),
+                par: Par::Seq,
+                factored: false,
+                n,
+                identity_ordered: true,
+            });
+        }
         // faer's `Identity` ordering skips the lower → upper conversion the symbolic analysis
         // expects, so the identity is passed as a custom permutation instead.
-        let n = pattern.dim();
         let identity: Vec<usize> = (0..n).collect();
         let perm = faer::perm::PermRef::new_checked(&identity, &identity, n);
         let ord = match ordering {
@@ -720,7 +740,9 @@ impl SparseCholesky {
             supernodal_flop_ratio_threshold: match variant {
                 FactorVariant::Auto => SupernodalThreshold::AUTO,
                 FactorVariant::Simplicial => SupernodalThreshold::FORCE_SIMPLICIAL,
-                FactorVariant::Supernodal => SupernodalThreshold::FORCE_SUPERNODAL,
+                FactorVariant::Supernodal | FactorVariant::Dense => {
+                    SupernodalThreshold::FORCE_SUPERNODAL
+                }
             },
             ..Default::default()
         };
@@ -737,7 +759,7 @@ impl SparseCholesky {
         })?;
         let l_values = vec![0.0; symbolic.len_val()];
         Ok(SparseCholesky {
-            symbolic,
+            symbolic: Some(symbolic),
             l_values,
             mem,
             par,
@@ -749,12 +771,23 @@ impl SparseCholesky {
 
     /// Whether the analysis chose the supernodal (BLAS-3) variant.
     pub fn is_supernodal(&self) -> bool {
-        matches!(self.symbolic.raw(), SymbolicCholeskyRaw::Supernodal(_))
+        matches!(
+            self.symbolic.as_ref().map(|s| s.raw()),
+            Some(SymbolicCholeskyRaw::Supernodal(_))
+        )
+    }
+
+    /// Whether this is the dense variant ([`FactorVariant::Dense`]).
+    pub fn is_dense(&self) -> bool {
+        self.symbolic.is_none()
     }
 
     /// Number of stored entries of `L`.
     pub fn factor_nnz(&self) -> usize {
-        self.symbolic.len_val()
+        match &self.symbolic {
+            Some(s) => s.len_val(),
+            None => self.n * (self.n + 1) / 2,
+        }
     }
 
     /// Numeric factorisation of `h` (values in `pattern`'s CSC order) plus `damping` added to
@@ -791,8 +824,19 @@ impl SparseCholesky {
             }
             None => h,
         };
+        let Some(symbolic) = &self.symbolic else {
+            return match dense_llt(pattern, values, &mut self.l_values) {
+                Ok(()) => {
+                    self.factored = true;
+                    Ok(())
+                }
+                Err(col) => Err(EstimationError::NotPositiveDefinite {
+                    near: pattern.layout().key_at_scalar(col),
+                }),
+            };
+        };
         let a = SparseColMatRef::new(pattern.symbolic(), values);
-        let result = self.symbolic.factorize_numeric_llt(
+        let result = symbolic.factorize_numeric_llt(
             &mut self.l_values,
             a,
             Side::Lower,
@@ -809,13 +853,13 @@ impl SparseCholesky {
             Err(LltError::NonPositivePivot { index }) => {
                 // The simplicial kernel reports the failing column one-based, the supernodal
                 // (dense) kernel zero-based.
-                let col = match self.symbolic.raw() {
+                let col = match symbolic.raw() {
                     SymbolicCholeskyRaw::Simplicial(_) => index.saturating_sub(1),
                     SymbolicCholeskyRaw::Supernodal(_) => index,
                 }
                 .min(n.saturating_sub(1));
                 // Map the permuted column back to the layout's column.
-                let original = match self.symbolic.perm() {
+                let original = match symbolic.perm() {
                     Some(p) => p.arrays().0[col],
                     None => col,
                 };
@@ -834,7 +878,11 @@ impl SparseCholesky {
             ));
         }
         let n = rhs.len();
-        let llt = LltRef::new(&self.symbolic, &self.l_values);
+        let Some(symbolic) = &self.symbolic else {
+            dense_solve(&self.l_values, self.n, rhs);
+            return Ok(());
+        };
+        let llt = LltRef::new(symbolic, &self.l_values);
         let mat = MatMut::from_column_major_slice_mut(rhs, n, 1);
         llt.solve_in_place_with_conj(Conj::No, mat, self.par, MemStack::new(&mut self.mem));
         Ok(())
@@ -855,7 +903,15 @@ impl SparseCholesky {
         let k = k.min(n);
         let first = n - k;
         let mut out = DMatrix::zeros(k, k);
-        match self.symbolic.raw() {
+        let Some(symbolic) = &self.symbolic else {
+            for c in first..n {
+                for r in c..n {
+                    out[(r - first, c - first)] = self.l_values[c * n + r];
+                }
+            }
+            return Ok(out);
+        };
+        match symbolic.raw() {
             SymbolicCholeskyRaw::Simplicial(s) => {
                 let l = s.factor();
                 let (cp, ri) = (l.col_ptr(), l.row_idx());
@@ -900,6 +956,65 @@ impl SparseCholesky {
     }
 }
 
+/// `L Lᵀ = H` into `l` (column-major `n × n`, lower triangle) from `h`'s lower CSC values in
+/// `pattern`; a non-positive pivot returns its column. Right-looking, so every inner loop runs
+/// down a contiguous column.
+fn dense_llt(pattern: &BlockPattern, h: &[f64], l: &mut [f64]) -> Result<(), usize> {
+    let n = pattern.dim();
+    l.fill(0.0);
+    let (cp, ri) = (pattern.col_ptr(), pattern.row_idx());
+    for c in 0..n {
+        for p in cp[c]..cp[c + 1] {
+            l[c * n + ri[p]] = h[p];
+        }
+    }
+    for j in 0..n {
+        let d = l[j * n + j];
+        // Also catches NaN.
+        if d.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+            return Err(j);
+        }
+        let d = d.sqrt();
+        let (done, rest) = l.split_at_mut((j + 1) * n);
+        let col = &mut done[j * n..];
+        col[j] = d;
+        for x in &mut col[j + 1..] {
+            *x /= d;
+        }
+        for k in j + 1..n {
+            let f = col[k];
+            if f != 0.0 {
+                let target = &mut rest[(k - j - 1) * n..(k - j) * n];
+                for (t, x) in target[k..].iter_mut().zip(&col[k..]) {
+                    *t -= f * x;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Solves `L Lᵀ x = b` in place for the dense factor of [`dense_llt`].
+fn dense_solve(l: &[f64], n: usize, b: &mut [f64]) {
+    for j in 0..n {
+        let col = &l[j * n..(j + 1) * n];
+        b[j] /= col[j];
+        let bj = b[j];
+        for (x, a) in b[j + 1..].iter_mut().zip(&col[j + 1..]) {
+            *x -= a * bj;
+        }
+    }
+    for j in (0..n).rev() {
+        let col = &l[j * n..(j + 1) * n];
+        let s: f64 = b[j + 1..]
+            .iter()
+            .zip(&col[j + 1..])
+            .map(|(x, a)| x * a)
+            .sum();
+        b[j] = (b[j] - s) / col[j];
+    }
+}
+
 /// [`LinearSystem::from_blocks`] factorises systems smaller than this simplicially. Their
 /// supernodes are too small for BLAS-3 to pay, and the first supernodal factorisation in a
 /// process costs ~0.5 ms more (faer's GEMM probes the cache sizes from sysfs), which lands on
@@ -909,6 +1024,13 @@ impl SparseCholesky {
 /// their whole-graph settles stay supernodal (simplicial everywhere: sphere2500 settle 0.74 s
 /// instead of 0.16–0.24 s).
 pub const SIMPLICIAL_BELOW_DIM: usize = 256;
+
+/// [`LinearSystem::from_blocks`] factorises systems smaller than this densely: no symbolic
+/// analysis, which on a region of a few dozen scalars costs as much as the factorisation.
+/// Measured with `solve --incremental` (median / p99 update): known_landmark_localization_20
+/// 0.14 / 0.25–0.62 → 0.11 / 0.23–0.30 ms, example 0.12–0.18 / 0.41–0.59 → 0.11–0.13 /
+/// 0.30–0.43 ms; a bound of 160 gains nothing more.
+pub const DENSE_BELOW_DIM: usize = 96;
 
 /// The factorisation variant for an ordering: a block (variable) ordering gives natural
 /// supernodes at least one variable wide, where the supernodal kernel wins even when faer's
@@ -949,7 +1071,8 @@ impl LinearSystem {
 
     /// Orders `keys` (block `i` is `keys[i]`, of dimension `dims[i]`) by AMD on the factors'
     /// block lists (flat, factor `f` at `start[f]..start[f + 1]`), builds the pattern with no key
-    /// lookups and runs the symbolic analysis (simplicial below [`SIMPLICIAL_BELOW_DIM`]).
+    /// lookups and runs the symbolic analysis (dense below [`DENSE_BELOW_DIM`], simplicial below
+    /// [`SIMPLICIAL_BELOW_DIM`]).
     /// Returns the system and the order (layout block → input block).
     pub fn from_blocks(
         keys: &[Key],
@@ -968,7 +1091,10 @@ impl LinearSystem {
         let mapped: Vec<u32> = blocks.iter().map(|&b| position[b as usize]).collect();
         let pattern = BlockPattern::from_blocks(layout, mapped, start);
         let scalar = ScalarOrdering::Identity;
-        let variant = if pattern.layout().dim() < SIMPLICIAL_BELOW_DIM {
+        let dim = pattern.layout().dim();
+        let variant = if dim < DENSE_BELOW_DIM {
+            FactorVariant::Dense
+        } else if dim < SIMPLICIAL_BELOW_DIM {
             FactorVariant::Simplicial
         } else {
             variant_for(scalar)
@@ -1092,10 +1218,11 @@ mod tests {
         m
     }
 
-    /// Small block systems factorise simplicially, large ones supernodally, and both solve.
+    /// Small block systems factorise densely, medium ones simplicially, large ones
+    /// supernodally, and all solve.
     #[test]
     fn from_blocks_picks_the_variant_by_size_and_solves_either_way() {
-        for n in [10u64, 200] {
+        for n in [10u64, 60, 200] {
             let k: Vec<Key> = (0..n).map(Key::pose).collect();
             // A chain with a prior on the first block and a chord every seventh.
             let mut factors = vec![lf(&[k[0]], 2, 1)];
@@ -1119,6 +1246,11 @@ mod tests {
                 2 * n as usize >= SIMPLICIAL_BELOW_DIM,
                 "{n} blocks"
             );
+            assert_eq!(
+                system.cholesky.is_dense(),
+                (2 * n as usize) < DENSE_BELOW_DIM,
+                "{n} blocks"
+            );
             // The pattern's factors are the input factors, in input order.
             let ne = NormalEquations::assemble(&system.pattern, &factors).unwrap();
             system
@@ -1128,11 +1260,57 @@ mod tests {
             let mut x = ne.rhs.clone();
             system.cholesky.solve_in_place(&mut x).unwrap();
             let (h, g) = dense(system.pattern.layout(), &factors);
-            let want = h.cholesky().unwrap().solve(&g);
+            let want = h.clone().cholesky().unwrap().solve(&g);
             let err = (DVector::from_vec(x) - &want).amax();
             assert!(err < 1e-9 * want.amax().max(1.0), "{n} blocks: {err}");
             assert_eq!(order.len(), n as usize);
+            // The marginal information of the last block: its trailing factor.
+            let lb = system.cholesky.trailing_factor(2).unwrap();
+            let want_info = {
+                let cov = h.clone().try_inverse().unwrap();
+                let m = 2 * n as usize;
+                cov.view((m - 2, m - 2), (2, 2))
+                    .into_owned()
+                    .try_inverse()
+                    .unwrap()
+            };
+            assert!((&lb * lb.transpose() - &want_info).amax() < 1e-8 * want_info.amax());
         }
+    }
+
+    /// The dense variant names the variable whose pivot failed.
+    #[test]
+    fn dense_cholesky_names_the_variable_of_a_failed_pivot() {
+        let k: Vec<Key> = (0..3).map(Key::pose).collect();
+        // Block 1 is constrained by nothing: its diagonal stays zero.
+        let factors = [
+            lf(&[k[0]], 2, 1),
+            lf(&[k[0], k[2]], 2, 2),
+            lf(&[k[2]], 2, 3),
+        ];
+        let mut blocks = Vec::new();
+        let mut start = vec![0];
+        for f in &factors {
+            blocks.extend(
+                f.keys
+                    .iter()
+                    .map(|key| k.iter().position(|x| x == key).unwrap() as u32),
+            );
+            start.push(blocks.len());
+        }
+        let (mut system, _) = LinearSystem::from_blocks(&k, &[2, 2, 2], &blocks, start).unwrap();
+        assert!(system.cholesky.is_dense());
+        let ne = NormalEquations::assemble(&system.pattern, &factors).unwrap();
+        let err = system
+            .cholesky
+            .factorize(&system.pattern, &ne.h, None)
+            .unwrap_err();
+        assert!(
+            matches!(err, EstimationError::NotPositiveDefinite { near: Some(key) } if key == k[1]),
+            "{err:?}"
+        );
+        let mut x = vec![0.0; 6];
+        assert!(system.cholesky.solve_in_place(&mut x).is_err());
     }
 
     #[test]
