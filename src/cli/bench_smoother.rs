@@ -117,6 +117,10 @@ struct OnlineRow {
     lazy_relinearize_threshold: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     ring_factors: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ring_window: Option<usize>,
+    /// Lazy updates that kept landmark summaries.
+    landmark_summaries: bool,
     /// One `Smoother::settle` after the last update: its time and where it ends.
     settle_ms: f64,
     chi2_gap_rel_settled: f64,
@@ -300,6 +304,9 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             max_region_variables: args.smoother.max_region,
             lazy_relinearize_threshold: args.smoother.relinearize_threshold,
             ring_factors: args.smoother.ring_factors,
+            ring_window: args.smoother.ring_window,
+            landmark_summaries: args.smoother.relinearize_threshold.is_some()
+                && !args.smoother.no_landmark_summaries,
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {
@@ -401,7 +408,15 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
                 .unwrap_or_default()
                 + &o.ring_factors
                     .map(|n| format!(", rings through the newest {n} factors"))
-                    .unwrap_or_default(),
+                    .unwrap_or_default()
+                + &o.ring_window
+                    .map(|n| format!(", rings through the last {n} updates' factors"))
+                    .unwrap_or_default()
+                + if o.lazy_relinearize_threshold.is_some() && !o.landmark_summaries {
+                    ", no landmark summaries"
+                } else {
+                    ""
+                },
             o.total_s,
             o.max_ms
         )?;

@@ -25,6 +25,14 @@ pub struct SmootherArgs {
     /// latest observers; the rest are bookkept like any remainder).
     #[arg(long, value_name = "N")]
     pub ring_factors: Option<usize>,
+    /// A ring of neighbours follows only factors the last N updates added (a landmark's
+    /// observers from the current pass, not from earlier laps).
+    #[arg(long, value_name = "N")]
+    pub ring_window: Option<usize>,
+    /// With lazy relinearisation: read every observation of a landmark in an update instead
+    /// of its summary of those from outside the region (for comparison; same outcome).
+    #[arg(long)]
+    pub no_landmark_summaries: bool,
 }
 
 impl SmootherArgs {
@@ -49,6 +57,10 @@ impl SmootherArgs {
             self.ring_factors != Some(0),
             "--ring-factors must be at least 1"
         );
+        ensure!(
+            self.ring_window != Some(0),
+            "--ring-window must be at least 1"
+        );
         Ok(SmootherParams {
             decrease_tolerance: self.decrease_tolerance.unwrap_or(base.decrease_tolerance),
             max_region_variables: self.max_region.or(base.max_region_variables),
@@ -57,6 +69,8 @@ impl SmootherArgs {
                 .unwrap_or(base.relinearize_threshold),
             lazy_relinearization: self.relinearize_threshold.is_some() || base.lazy_relinearization,
             ring_factors: self.ring_factors.or(base.ring_factors),
+            ring_window: self.ring_window.or(base.ring_window),
+            landmark_summaries: base.landmark_summaries && !self.no_landmark_summaries,
             ..base
         })
     }

@@ -291,6 +291,9 @@ struct SmootherSummary {
     #[serde(skip_serializing_if = "Option::is_none")]
     ring_factors: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    ring_window: Option<usize>,
+    landmark_summaries: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
     max_region_variables: Option<usize>,
 }
 
@@ -355,6 +358,8 @@ impl Summary {
                     relinearize_threshold: p.relinearize_threshold,
                     lazy_relinearization: p.lazy_relinearization,
                     ring_factors: p.ring_factors,
+                    ring_window: p.ring_window,
+                    landmark_summaries: p.lazy_relinearization && p.landmark_summaries,
                     max_region_variables: p.max_region_variables,
                 }
             }),

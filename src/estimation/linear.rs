@@ -590,6 +590,32 @@ impl NormalEquations {
         self.assemble_from(pattern, n_factors, factor, false)
     }
 
+    /// Adds a quadratic on one block, `½δᵀHδ + gᵀδ` in chi2 terms (`h` to `H`'s diagonal block,
+    /// `−g` to the right-hand side): a summary of factors that touch only that block. With `h`
+    /// `None`, only the right-hand side (as [`Self::reassemble_rhs_from`]).
+    pub fn add_block_quadratic(
+        &mut self,
+        pattern: &BlockPattern,
+        block: usize,
+        h: Option<&DMatrix<f64>>,
+        g: &[f64],
+    ) {
+        let layout = &pattern.layout;
+        let (o, d) = (layout.offset(block), layout.block_dim(block));
+        for (r, gi) in self.rhs[o..o + d].iter_mut().zip(g) {
+            *r -= gi;
+        }
+        if let Some(h) = h {
+            // Column `o + c` starts with the diagonal block's rows `o + c..o + d`.
+            for c in 0..d {
+                let start = pattern.col_ptr[o + c];
+                for r in c..d {
+                    self.h[start + r - c] += h[(r, c)];
+                }
+            }
+        }
+    }
+
     /// The diagonal of `H` (for diagonal damping).
     pub fn diagonal(&self, pattern: &BlockPattern) -> Vec<f64> {
         (0..pattern.dim())

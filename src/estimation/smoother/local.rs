@@ -26,6 +26,24 @@
 //! the next update starts from are those of the factors themselves, not of a model (unless
 //! `lazy_relinearization` is set: then only past the threshold, as iSAM2 does).
 //!
+//! **Landmark summaries** (lazy relinearisation only). A landmark seen on many laps has many
+//! observations, and a round that moves it would read every one, though the poses that made the
+//! old ones sit outside the region. So each point variable with enough factors keeps its
+//! observations that no round is using as one summary: `Σ JᵀJ`, `Σ Jᵀr₀` and `Σ‖r₀‖²` of their
+//! linear models with the observing pose at its current offset, a quadratic in the point's own
+//! offset. A round takes out of the summaries every factor it touches through a region variable
+//! and puts them back at its end, so a summary always holds exactly the factors outside the
+//! round. A region point with a summary is pinned (not relinearised in that round; if it moves
+//! past the threshold one more round relinearises it with every factor explicit). When it
+//! moves, its summarised observers' gradients change by `J_poseᵀ J_point Δ`, added to what is
+//! pending on them: the bookkeeping is the same as without summaries, read at the cost of a
+//! small product per observer instead of a factor's share of every pass. `settle` dissolves
+//! them all.
+//!
+//! With `ring_window` a ring also stops at factors older than the last few updates, so on a
+//! revisit a landmark's ring reaches this pass's observers, not the last lap's, and the region
+//! stays the size it had on the first lap.
+//!
 //! Variables and factors are held in dense arrays (keys map to indices once), and regions are
 //! marked in scratch arrays, so a round costs what its factors cost. The region's linear system
 //! uses the batch solver's machinery (block AMD ordering, the CSC pattern with precomputed
@@ -73,6 +91,23 @@ struct Cached {
     b_squared: f64,
 }
 
+/// A point variable's summarised factors (observations from poses outside the regions that
+/// reach it), each a linear model with its other variable at that variable's offset, as one
+/// quadratic in the point's own offset `o`: their model chi2 is `c + 2gᵀo + oᵀHo`.
+#[derive(Clone, Debug, PartialEq)]
+struct Summary {
+    h: DMatrix<f64>,
+    g: DVector<f64>,
+    c: f64,
+    count: u32,
+}
+
+impl Summary {
+    fn chi2_at(&self, o: &DVector<f64>) -> f64 {
+        self.c + 2.0 * self.g.dot(o) + (&self.h * o).dot(o)
+    }
+}
+
 /// One variable's state.
 #[derive(Clone, Debug)]
 struct Var {
@@ -99,6 +134,13 @@ const GROW_KEEP: f64 = 0.25;
 /// (a loop closure reaches round the loop in two or three rounds instead of five or six).
 const GROW_HOPS: usize = 4;
 
+/// A point's factors are summarised once it has this many (fewer cost more to bookkeep than
+/// they save).
+const SUMMARY_MIN_FACTORS: usize = 16;
+
+/// Extra rounds an update may spend relinearising pinned points that moved far.
+const MAX_REPEATS: usize = 2;
+
 /// A region grown past `1 / WHOLE_GRAPH_DIVISOR` of the variables becomes the whole graph.
 const WHOLE_GRAPH_DIVISOR: usize = 2;
 
@@ -119,8 +161,16 @@ pub(crate) struct LocalEngine {
     factor_vars: Vec<Vec<u32>>,
     /// Per factor: its linearisation at the points of its variables.
     cache: Vec<Option<Cached>>,
-    /// Per factor: its chi2 at the current estimate.
+    /// Per factor: its chi2 at the current estimate (for a summarised factor: when it joined
+    /// its summary; the summary's own chi2 stands in for it until it leaves).
     chi2_now: Vec<f64>,
+    /// Per factor: the point variable whose summary can hold it, and its position in the
+    /// factor (factors between one point and one other variable: a landmark's observations).
+    hub: Vec<Option<(u32, u8)>>,
+    /// Per factor: whether its hub's summary holds it.
+    in_summary: Vec<bool>,
+    /// Per variable: the summary of its summarised factors, if any.
+    summary: Vec<Option<Summary>>,
     /// Variables with a pending gradient.
     pending: BTreeSet<u32>,
     /// Every variable at its linearisation point (the `theta` of `vars`, as one container the
@@ -132,6 +182,8 @@ pub(crate) struct LocalEngine {
     var_slot: Vec<u32>,
     /// Scratch: per factor, the epoch it was last marked in.
     factor_mark: Vec<u32>,
+    /// The first factor of each update, in order (for `ring_window`).
+    update_starts: Vec<usize>,
     epoch: u32,
 }
 
@@ -150,6 +202,10 @@ pub(crate) struct Undo {
     pending: Vec<(u32, Option<Pending>)>,
     cache: Vec<(usize, Option<Cached>)>,
     chi2: Vec<(usize, f64)>,
+    /// Each summary before the update first changed it.
+    summary: BTreeMap<u32, Option<Summary>>,
+    /// Every `in_summary` flag overwritten, in order.
+    in_summary: Vec<(usize, bool)>,
 }
 
 /// One round's working set: the region, its factors, every variable those factors touch with
@@ -171,6 +227,11 @@ struct Round {
     b_start: Vec<usize>,
     /// Per factor position: chi2 of the model at `x`.
     chi2: Vec<f64>,
+    /// Region slots of the points whose summaries stand in for their other factors this round
+    /// (summary in `LocalEngine::summary`), with their offsets at the start of the round.
+    hubs: Vec<(usize, DVector<f64>)>,
+    /// Per region slot: a point of `hubs`, left at its linearisation point for the round.
+    pinned: Vec<bool>,
 }
 
 impl Round {
@@ -256,6 +317,9 @@ struct RoundReport {
     /// The last Gauss-Newton step's predicted decrease was within the tolerance (not a stall:
     /// a failed line search or the iteration limit).
     converged: bool,
+    /// A pinned point moved past the relinearisation threshold: the region wants another
+    /// round, which relinearises it.
+    pinned_past_threshold: bool,
 }
 
 impl LocalEngine {
@@ -285,7 +349,9 @@ impl LocalEngine {
         self.cache.resize(factors.len(), None);
         self.chi2_now.resize(factors.len(), 0.0);
         self.factor_mark.resize(factors.len(), 0);
+        self.in_summary.resize(factors.len(), false);
         self.factor_vars.truncate(from);
+        self.hub.truncate(from);
         for (i, f) in factors.iter().enumerate().skip(from) {
             let mut ids = Vec::with_capacity(f.keys().len());
             for &k in f.keys() {
@@ -296,6 +362,17 @@ impl LocalEngine {
                 }
                 ids.push(v);
             }
+            let point = |v: u32| {
+                matches!(
+                    self.vars[v as usize].theta,
+                    Variable::Point2(_) | Variable::Point3(_)
+                )
+            };
+            self.hub.push(match ids[..] {
+                [a, b] if point(a) && !point(b) => Some((a, 0)),
+                [a, b] if point(b) && !point(a) => Some((b, 1)),
+                _ => None,
+            });
             self.factor_vars.push(ids);
         }
         let mut chi2 = 0.0;
@@ -324,6 +401,7 @@ impl LocalEngine {
             pending: None,
             hessian_diagonal: None,
         });
+        self.summary.push(None);
         self.var_mark.push(0);
         self.var_slot.push(0);
         Ok(v)
@@ -345,6 +423,7 @@ impl LocalEngine {
         }
         self.pending.retain(|&v| (v as usize) < first_removed);
         self.vars.truncate(first_removed);
+        self.summary.truncate(first_removed);
         self.var_mark.truncate(first_removed);
         self.var_slot.truncate(first_removed);
         for v in &mut self.vars {
@@ -353,9 +432,14 @@ impl LocalEngine {
             }
         }
         self.factor_vars.truncate(n);
+        self.hub.truncate(n);
+        self.in_summary.truncate(n);
         self.cache.truncate(n);
         self.chi2_now.truncate(n);
         self.factor_mark.truncate(n);
+        while self.update_starts.last().is_some_and(|&s| s >= n) {
+            self.update_starts.pop();
+        }
     }
 
     /// Restores the bookkeeping an update changed (values are restored by the caller).
@@ -387,6 +471,109 @@ impl LocalEngine {
                 self.chi2_now[i] = chi2;
             }
         }
+        for (v, summary) in undo.summary {
+            if let Some(slot) = self.summary.get_mut(v as usize) {
+                *slot = summary;
+            }
+        }
+        for (i, flag) in undo.in_summary.into_iter().rev() {
+            if i < self.in_summary.len() {
+                self.in_summary[i] = flag;
+            }
+        }
+    }
+
+    /// Adds factor `i`'s linear model to its hub's summary (`join`) or takes it out, with its
+    /// other variable at offset `other`; returns the model's chi2 with the hub at `hub_offset`.
+    fn summarize(
+        &mut self,
+        i: usize,
+        other: &DVector<f64>,
+        hub_offset: &DVector<f64>,
+        join: bool,
+        undo: &mut Undo,
+    ) -> f64 {
+        let (hub, hpos) = self.hub[i].expect("summarised factors have a hub");
+        let c = self.cache[i]
+            .as_ref()
+            .expect("summarised factors are linearised");
+        let jh = &c.linear.jacobians[hpos as usize];
+        let jo = &c.linear.jacobians[1 - hpos as usize];
+        let m = c.linear.b.len();
+        let d = jh.ncols();
+        // r0 = b + J_o o_other on the stack (observations have a few rows).
+        let mut stack = [0.0; 8];
+        let mut heap = Vec::new();
+        let r0: &mut [f64] = if m <= stack.len() {
+            &mut stack[..m]
+        } else {
+            heap.resize(m, 0.0);
+            &mut heap
+        };
+        r0.copy_from_slice(c.linear.b.as_slice());
+        gemv_acc(r0, jo, other.as_slice());
+        let (ah, oh) = (jh.as_slice(), hub_offset.as_slice());
+        let mut r_squared = 0.0;
+        let mut r0_squared = 0.0;
+        for (row, &r0v) in r0.iter().enumerate() {
+            let mut r = r0v;
+            for (col, &o) in oh.iter().enumerate() {
+                r += ah[col * m + row] * o;
+            }
+            r_squared += r * r;
+            r0_squared += r0v * r0v;
+        }
+        let base = c.chi2 - c.b_squared;
+        let sign = if join { 1.0 } else { -1.0 };
+        undo.summary
+            .entry(hub)
+            .or_insert_with(|| self.summary[hub as usize].clone());
+        let slot = &mut self.summary[hub as usize];
+        let s = slot.get_or_insert_with(|| Summary {
+            h: DMatrix::zeros(d, d),
+            g: DVector::zeros(d),
+            c: 0.0,
+            count: 0,
+        });
+        for a in 0..d {
+            let ca = &ah[a * m..(a + 1) * m];
+            s.g[a] += sign * ca.iter().zip(r0.iter()).map(|(x, y)| x * y).sum::<f64>();
+            for b in 0..d {
+                let cb = &ah[b * m..(b + 1) * m];
+                s.h[(a, b)] += sign * ca.iter().zip(cb).map(|(x, y)| x * y).sum::<f64>();
+            }
+        }
+        s.c += sign * (base + r0_squared);
+        if join {
+            s.count += 1;
+        } else {
+            s.count -= 1;
+            if s.count == 0 {
+                // Exactly empty again (no rounding left over).
+                *slot = None;
+            }
+        }
+        undo.in_summary.push((i, self.in_summary[i]));
+        self.in_summary[i] = join;
+        base + r_squared
+    }
+
+    /// Factors held in summaries now.
+    #[cfg(test)]
+    pub(crate) fn summarized_factors(&self) -> usize {
+        self.in_summary.iter().filter(|&&s| s).count()
+    }
+
+    /// The summaries' chi2 at the round's offsets.
+    fn summary_chi2(&self, round: &Round) -> f64 {
+        round
+            .hubs
+            .iter()
+            .filter_map(|(s, _)| {
+                let sm = self.summary[round.region[*s] as usize].as_ref()?;
+                Some(sm.chi2_at(&round.offset[*s]))
+            })
+            .sum()
     }
 
     /// The sum of the pending decreases (the bookkept distance from the optimum, in chi2).
@@ -417,14 +604,16 @@ impl LocalEngine {
 
     /// Adds `seeds` and `hops` rings of their neighbours to the region marked with `epoch`,
     /// rings only while the region holds fewer than `limit` variables (seeds always join). A
-    /// variable's factors are walked newest first, at most `ring_factors` of them, so a ring cut
-    /// short keeps the recent part.
+    /// variable's factors are walked newest first, at most `ring_factors` of them and none older
+    /// than factor `oldest`, so a ring cut short keeps the recent part.
+    #[allow(clippy::too_many_arguments)]
     fn expand(
         &mut self,
         seeds: &[u32],
         hops: usize,
         limit: usize,
         ring_factors: usize,
+        oldest: usize,
         epoch: u32,
         region: &mut Vec<u32>,
     ) {
@@ -444,6 +633,7 @@ impl LocalEngine {
                     .iter()
                     .rev()
                     .take(ring_factors)
+                    .take_while(|&&f| f as usize >= oldest)
                 {
                     for &n in &self.factor_vars[f as usize] {
                         if region.len() >= limit {
@@ -491,17 +681,33 @@ impl LocalEngine {
         // factors, so the rest can go to the largest remainders left by earlier updates.
         let cap = params.max_region_variables.unwrap_or(usize::MAX).max(1);
         let ring = params.ring_factors.unwrap_or(usize::MAX);
-        self.expand(&seeds, hops, cap / 2, ring, region_epoch, &mut region);
+        if self.update_starts.last().is_none_or(|&s| s < first_new) {
+            self.update_starts.push(first_new);
+        }
+        let oldest = match params.ring_window {
+            Some(n) => self.update_starts[self.update_starts.len().saturating_sub(n.max(1))],
+            None => 0,
+        };
+        self.expand(
+            &seeds,
+            hops,
+            cap / 2,
+            ring,
+            oldest,
+            region_epoch,
+            &mut region,
+        );
         if cap < usize::MAX {
             let top: Vec<u32> = self
                 .largest_pending(cap.saturating_sub(region.len()), region_epoch)
                 .into_iter()
                 .map(|(_, v)| v)
                 .collect();
-            self.expand(&top, 0, usize::MAX, ring, region_epoch, &mut region);
+            self.expand(&top, 0, usize::MAX, ring, oldest, region_epoch, &mut region);
         }
         let mut report = LocalReport::default();
         let mut fresh_from = first_new;
+        let mut repeats = 0;
         loop {
             let tolerance = params.decrease_tolerance * (chi2_total + report.chi2_delta).max(1e-12);
             region.sort_unstable();
@@ -525,6 +731,12 @@ impl LocalEngine {
             report.relinearized += round.relinearized;
             report.chi2_delta += round.chi2_delta;
             report.region_variables += region.len();
+            // A landmark that moved far while its summary stood in is relinearised by one more
+            // round on the same region (as the round would have done without a summary).
+            if round.pinned_past_threshold && repeats < MAX_REPEATS {
+                repeats += 1;
+                continue;
+            }
             let total = self.pending_decrease();
             if total <= tolerance || region.len() >= self.vars.len() || region.len() >= cap {
                 return Ok(report);
@@ -543,12 +755,20 @@ impl LocalEngine {
             hops = (hops * GROW_HOPS).max(1);
             // Region marks stay valid across rounds (same epoch), so growth only adds.
             violators.truncate(cap - region.len());
-            self.expand(&violators, hops, cap, ring, region_epoch, &mut region);
+            self.expand(
+                &violators,
+                hops,
+                cap,
+                ring,
+                oldest,
+                region_epoch,
+                &mut region,
+            );
             if region.len() * WHOLE_GRAPH_DIVISOR >= self.vars.len() && self.vars.len() <= cap {
                 // A disturbance this wide (a loop closure) reaches the whole graph in a few more
                 // rounds; one round on everything costs less than those.
                 let all: Vec<u32> = (0..self.vars.len() as u32).collect();
-                self.expand(&all, 0, usize::MAX, ring, region_epoch, &mut region);
+                self.expand(&all, 0, usize::MAX, ring, oldest, region_epoch, &mut region);
             }
         }
     }
@@ -650,6 +870,20 @@ impl LocalEngine {
             }
             self.vars[v as usize].hessian_diagonal = None;
         }
+        for v in 0..self.summary.len() as u32 {
+            if self.summary[v as usize].is_some() {
+                undo.summary
+                    .entry(v)
+                    .or_insert_with(|| self.summary[v as usize].take());
+                self.summary[v as usize] = None;
+            }
+        }
+        for i in 0..self.in_summary.len() {
+            if self.in_summary[i] {
+                undo.in_summary.push((i, true));
+                self.in_summary[i] = false;
+            }
+        }
         let all: Vec<usize> = (0..factors.len()).collect();
         self.linearize(factors, &all, undo)?;
         let mut total = 0.0;
@@ -704,7 +938,9 @@ impl LocalEngine {
         let epoch = self.next_epoch();
         let mut stale = Vec::new();
         for s in 0..round.region.len() {
-            if round.offset[s].amax() <= threshold {
+            // A pinned point's summary is a model at its linearisation point: it stays there
+            // for the round (and is relinearised, summary dissolved, by the next round it is in).
+            if round.offset[s].amax() <= threshold || round.pinned[s] {
                 continue;
             }
             let v = round.region[s];
@@ -806,19 +1042,39 @@ impl LocalEngine {
             .ok_or(EstimationError::MissingKey(var.key))
     }
 
-    /// The working set of a round over `region` (marked with `region_epoch`).
+    /// The working set of a round over `region` (marked with `region_epoch`). With
+    /// `summaries` (a relinearisation threshold), each region point with a summary within that
+    /// threshold of its linearisation point is pinned: its summary stands in for the factors it
+    /// holds. Every other summarised factor the round touches leaves its summary.
     fn round(
         &mut self,
         factors: &[Box<dyn Factor>],
         values: &Values,
         region: &[u32],
         region_epoch: u32,
+        summaries: Option<f64>,
         undo: &mut Undo,
     ) -> Result<Round, EstimationError> {
+        let mut pinned = vec![false; region.len()];
+        let mut hubs = Vec::new();
+        if let Some(threshold) = summaries {
+            for (s, &v) in region.iter().enumerate() {
+                if self.summary[v as usize].is_some() {
+                    let o = self.offset_of(v, values)?;
+                    if o.amax() <= threshold {
+                        pinned[s] = true;
+                        hubs.push((s, o));
+                    }
+                }
+            }
+        }
         let fepoch = self.next_epoch();
         let mut fidx = Vec::new();
-        for &v in region {
+        for (s, &v) in region.iter().enumerate() {
             for &f in &self.vars[v as usize].factors {
+                if pinned[s] && self.in_summary[f as usize] {
+                    continue;
+                }
                 if self.factor_mark[f as usize] != fepoch {
                     self.factor_mark[f as usize] = fepoch;
                     fidx.push(f as usize);
@@ -870,6 +1126,32 @@ impl LocalEngine {
         }
         slot_start.push(slots.len());
         b_start.push(b_len);
+        // Summarised factors the round touches are its own now: out of their summaries, with
+        // the chi2 of their models here.
+        for pos in 0..n {
+            let i = fidx[pos];
+            if !self.in_summary[i] {
+                continue;
+            }
+            let (_, hpos) = self.hub[i].expect("summarised factors have a hub");
+            let ss = &slots[slot_start[pos]..slot_start[pos + 1]];
+            let (hub_slot, other_slot) = (ss[hpos as usize], ss[1 - hpos as usize]);
+            let chi2 = self.summarize(
+                i,
+                &offset[other_slot as usize],
+                &offset[hub_slot as usize],
+                false,
+                undo,
+            );
+            undo.chi2.push((i, self.chi2_now[i]));
+            self.chi2_now[i] = chi2;
+        }
+        // A point whose summarised factors all joined the round is an ordinary variable.
+        hubs.retain(|(s, _)| {
+            let keep = self.summary[region[*s] as usize].is_some();
+            pinned[*s] = keep;
+            keep
+        });
         Ok(Round {
             region: region.to_vec(),
             fidx,
@@ -880,7 +1162,116 @@ impl LocalEngine {
             b: vec![0.0; b_len],
             b_start,
             chi2: vec![0.0; n],
+            hubs,
+            pinned,
         })
+    }
+
+    /// Adds the pinned points' summaries to the region's normal equations (`slot_block`: the
+    /// layout block of each region slot).
+    fn assemble_summaries(
+        &self,
+        ne: &mut NormalEquations,
+        system: &LinearSystem,
+        round: &Round,
+        slot_block: &[usize],
+        rhs_only: bool,
+    ) {
+        for (s, _) in &round.hubs {
+            if let Some(sm) = &self.summary[round.region[*s] as usize] {
+                let g = &sm.g + &sm.h * &round.offset[*s];
+                let h = (!rhs_only).then_some(&sm.h);
+                ne.add_block_quadratic(&system.pattern, slot_block[*s], h, g.as_slice());
+            }
+        }
+    }
+
+    /// After a round: the gradients its pinned points' moves leave on the other variables of
+    /// their summarised factors (`J_oᵀ J_p Δp` each, exact for the linear models, as
+    /// `boundary_terms` gives for the round's own factors), added to what is pending on them.
+    fn propagate_summaries(&mut self, round: &Round, tolerance: f64, undo: &mut Undo) {
+        // Per variable reached, in first-seen order: its gradient change (flat, `start`) and,
+        // where it has no diagonal block, `Σ J_oᵀ J_o` of the factors that reached it.
+        let epoch = self.next_epoch();
+        let mut reached: Vec<u32> = Vec::new();
+        let mut start: Vec<usize> = Vec::new();
+        let mut grad: Vec<f64> = Vec::new();
+        let mut partial: Vec<Option<DMatrix<f64>>> = Vec::new();
+        let mut jd = Vec::new();
+        for (s, o0) in &round.hubs {
+            let v = round.region[*s];
+            if self.summary[v as usize].is_none() {
+                continue;
+            }
+            let delta = &round.offset[*s] - o0;
+            if delta.amax() == 0.0 {
+                continue;
+            }
+            for &f in &self.vars[v as usize].factors {
+                let f = f as usize;
+                if !self.in_summary[f] {
+                    continue;
+                }
+                let (_, hpos) = self.hub[f].expect("summarised factors have a hub");
+                let c = self.cache[f]
+                    .as_ref()
+                    .expect("summarised factors are linearised");
+                let jh = &c.linear.jacobians[hpos as usize];
+                let jo = &c.linear.jacobians[1 - hpos as usize];
+                let other = self.factor_vars[f][1 - hpos as usize];
+                let ou = other as usize;
+                if self.var_mark[ou] != epoch {
+                    self.var_mark[ou] = epoch;
+                    self.var_slot[ou] = reached.len() as u32;
+                    reached.push(other);
+                    start.push(grad.len());
+                    grad.resize(grad.len() + jo.ncols(), 0.0);
+                    let var = &self.vars[ou];
+                    let missing = var
+                        .hessian_diagonal
+                        .as_ref()
+                        .is_none_or(|h| h.nrows() != var.theta.dim());
+                    partial.push(missing.then(|| DMatrix::zeros(jo.ncols(), jo.ncols())));
+                }
+                let k = self.var_slot[ou] as usize;
+                jd.clear();
+                jd.resize(jh.nrows(), 0.0);
+                gemv_acc(&mut jd, jh, delta.as_slice());
+                let m = jo.nrows();
+                let g = &mut grad[start[k]..start[k] + jo.ncols()];
+                for (col, gc) in g.iter_mut().enumerate() {
+                    let a = &jo.as_slice()[col * m..(col + 1) * m];
+                    *gc += a.iter().zip(&jd).map(|(x, y)| x * y).sum::<f64>();
+                }
+                if let Some(h) = &mut partial[k] {
+                    h.gemm_tr(1.0, jo, jo, 1.0);
+                }
+            }
+        }
+        for (k, &v) in reached.iter().enumerate() {
+            let var = &self.vars[v as usize];
+            let dim = var.theta.dim();
+            let change = &grad[start[k]..start[k] + dim];
+            let had = var.pending.is_some();
+            let mut g = var
+                .pending
+                .as_ref()
+                .map(|p| p.g.clone())
+                .unwrap_or_else(|| DVector::zeros(dim));
+            for (x, dx) in g.iter_mut().zip(change) {
+                *x += dx;
+            }
+            let d = var
+                .hessian_diagonal
+                .as_ref()
+                .filter(|h| h.nrows() == dim)
+                .or(partial[k].as_ref());
+            let decrease = d.map_or(f64::INFINITY, |d| inverse_quadratic_form(d, &g));
+            let value = (decrease > FORGET * tolerance).then_some(Pending { g, decrease });
+            if value.is_some() || had {
+                self.set_pending(undo, v, value);
+            }
+        }
     }
 
     /// The region's normal equations from the cached Jacobians of its variables and the model
@@ -931,12 +1322,15 @@ impl LocalEngine {
         exact_threshold: f64,
         undo: &mut Undo,
     ) -> Result<RoundReport, EstimationError> {
-        let mut round = self.round(factors, values, region, region_epoch, undo)?;
+        let summaries = (params.lazy_relinearization && params.landmark_summaries)
+            .then_some(params.relinearize_threshold);
+        let mut round = self.round(factors, values, region, region_epoch, summaries, undo)?;
         let mut report = RoundReport {
             iterations: 0,
             relinearized: 0,
             chi2_delta: 0.0,
             converged: false,
+            pinned_past_threshold: false,
         };
         // Variables that lazy rounds left further than this round's threshold from their
         // linearisation point start from fresh linearisations (else a strict round, `settle`,
@@ -951,7 +1345,8 @@ impl LocalEngine {
         self.update_model(&mut round);
         // chi2 at the start, as bookkept (new factors: their own chi2 at x, from `add_factors`),
         // so the reported chi2 is the sum of what `chi2_now` holds, with no drift between them.
-        let chi2_start: f64 = round.fidx.iter().map(|&i| self.chi2_now[i]).sum();
+        let chi2_start: f64 =
+            round.fidx.iter().map(|&i| self.chi2_now[i]).sum::<f64>() + self.summary_chi2(&round);
         let first = self.boundary_terms(&round, fresh_from, |_| false);
 
         // The region's blocks of each factor, in the order `assemble` pushes their Jacobians.
@@ -969,6 +1364,11 @@ impl LocalEngine {
             }
             start.push(blocks.len());
         }
+        for (s, _) in &round.hubs {
+            if self.summary[region[*s] as usize].is_some() {
+                constrained[*s] = true;
+            }
+        }
         // A region variable no factor constrains makes the system singular at that variable.
         if let Some(s) = constrained.iter().position(|c| !c) {
             return Err(EstimationError::NotPositiveDefinite {
@@ -983,15 +1383,20 @@ impl LocalEngine {
         // `block_slot`: the region slot of each layout block.
         let (mut system, block_slot) = LinearSystem::from_blocks(&keys, &dims, &blocks, start)?;
         let layout = system.pattern.layout().clone();
+        let mut slot_block = vec![0; nr];
+        for (b, &slot) in block_slot.iter().enumerate() {
+            slot_block[slot] = b;
+        }
         for &v in region {
             let k = self.vars[v as usize].key;
             if let Some(x) = values.variable(k) {
                 undo.values.entry(k).or_insert_with(|| x.clone());
             }
         }
-        let mut chi2: f64 = round.chi2.iter().sum();
+        let mut chi2: f64 = round.chi2.iter().sum::<f64>() + self.summary_chi2(&round);
         let mut ne = NormalEquations::empty();
         self.assemble(&mut ne, &system, &round, false)?;
+        self.assemble_summaries(&mut ne, &system, &round, &slot_block, false);
         let mut factored = false;
         while report.iterations < params.max_iterations {
             if !factored {
@@ -1046,7 +1451,7 @@ impl LocalEngine {
                 )?;
                 report.relinearized += relinearized;
                 self.update_model(&mut round);
-                let c: f64 = round.chi2.iter().sum();
+                let c: f64 = round.chi2.iter().sum::<f64>() + self.summary_chi2(&round);
                 if c <= chi2 * (1.0 + 1e-12) || max_step * scale < params.step_tolerance {
                     accepted = Some((c, relinearized));
                     break;
@@ -1066,6 +1471,7 @@ impl LocalEngine {
             chi2 = c;
             // Nothing relinearised: the Jacobians, hence H and its factorisation, still hold.
             self.assemble(&mut ne, &system, &round, relinearized == 0)?;
+            self.assemble_summaries(&mut ne, &system, &round, &slot_block, relinearized == 0);
             factored = factored && relinearized == 0;
             if decrease.abs() <= params.relative_chi2_tolerance * chi2.max(1e-300) {
                 break;
@@ -1082,7 +1488,7 @@ impl LocalEngine {
             undo.chi2.push((i, self.chi2_now[i]));
             self.chi2_now[i] = round.chi2[pos];
         }
-        report.chi2_delta = round.chi2.iter().sum::<f64>() - chi2_start;
+        report.chi2_delta = round.chi2.iter().sum::<f64>() + self.summary_chi2(&round) - chi2_start;
 
         // Region variables are at their optimum given the outside: nothing pending on them.
         // Their diagonal blocks are complete (every factor of a region variable is a region
@@ -1100,6 +1506,14 @@ impl LocalEngine {
                     diag[slot]
                         .get_or_insert_with(|| DMatrix::zeros(d, d))
                         .gemm_tr(1.0, j, j, 1.0);
+                }
+            }
+        }
+        for (s, _) in &round.hubs {
+            if let Some(sm) = &self.summary[region[*s] as usize] {
+                match &mut diag[*s] {
+                    Some(d) => *d += &sm.h,
+                    None => diag[*s] = Some(sm.h.clone()),
                 }
             }
         }
@@ -1138,6 +1552,33 @@ impl LocalEngine {
             let value = (decrease > FORGET * tolerance).then_some(Pending { g, decrease });
             if value.is_some() || had {
                 self.set_pending(undo, v, value);
+            }
+        }
+        report.pinned_past_threshold = round
+            .hubs
+            .iter()
+            .any(|(s, _)| round.offset[*s].amax() > params.relinearize_threshold);
+        self.propagate_summaries(&round, tolerance, undo);
+        // The round's summarisable factors join their summaries, at the round's end.
+        if summaries.is_some() {
+            for pos in 0..round.fidx.len() {
+                let i = round.fidx[pos];
+                let Some((hub, hpos)) = self.hub[i] else {
+                    continue;
+                };
+                // A young landmark has few factors and moves far: not worth a summary.
+                if self.vars[hub as usize].factors.len() < SUMMARY_MIN_FACTORS {
+                    continue;
+                }
+                let ss = round.slots_of(pos);
+                let (hub_slot, other_slot) = (ss[hpos as usize], ss[1 - hpos as usize]);
+                self.summarize(
+                    i,
+                    &round.offset[other_slot as usize],
+                    &round.offset[hub_slot as usize],
+                    true,
+                    undo,
+                );
             }
         }
         Ok(report)

@@ -82,6 +82,18 @@ pub struct SmootherParams {
     /// exceeds the tolerance; on revisits this keeps regions from growing with the number of
     /// laps. `None` (default): every factor.
     pub ring_factors: Option<usize>,
+    /// [`Engine::Local`]: a ring of neighbours follows only factors added by the last `n`
+    /// updates (a landmark's observers from the current pass, not from earlier laps). Older
+    /// observers are bookkept like any remainder and join once it exceeds the tolerance, which
+    /// keeps an update's region the same size lap after lap. `None` (default): any age.
+    pub ring_window: Option<usize>,
+    /// [`Engine::Local`] with `lazy_relinearization`: each landmark (a Point2 or Point3 with at
+    /// least 16 factors) keeps its observations from poses outside the current region as one
+    /// summary, `Σ JᵀJ` and `Σ Jᵀr` of their linear models, so an update that moves the
+    /// landmark reads that summary instead of every observation of every earlier lap. The
+    /// arithmetic differs, not the bookkeeping: the observers' gradients are still updated
+    /// (`J_poseᵀ J_landmark Δ` each), and a settle dissolves every summary. `true` (default).
+    pub landmark_summaries: bool,
     /// [`Engine::Local`]: bounded updates. `Some(n)`: an update re-solves at most about `n`
     /// variables (the new ones and their neighbours first, then the largest remainders), and
     /// whatever is left outside stays bookkept as pending until a later update reaches it or
@@ -102,6 +114,8 @@ impl Default for SmootherParams {
             relinearize_threshold: 1e-4,
             lazy_relinearization: false,
             ring_factors: None,
+            ring_window: None,
+            landmark_summaries: true,
             max_region_variables: None,
         }
     }

@@ -58,10 +58,11 @@ fn dense_batch(factors: &[Box<dyn Factor>], start: &Values) -> (Values, f64) {
 }
 
 fn run(engine: Engine, seq: &OnlineSequence, upto: usize) -> Smoother {
-    let mut s = Smoother::new(SmootherParams {
-        engine,
-        ..SmootherParams::default()
-    });
+    run_with(engine_params(engine), seq, upto)
+}
+
+fn run_with(params: SmootherParams, seq: &OnlineSequence, upto: usize) -> Smoother {
+    let mut s = Smoother::new(params);
     for step in &seq.steps[..upto] {
         let init = step.initial_values_from(s.estimate(), &seq.camera);
         s.update(step.factors(), init).unwrap();
@@ -147,9 +148,10 @@ fn refactor_engine_is_deterministic() {
     check_deterministic(Engine::Refactor);
 }
 
-fn check_failed_update_keeps_state(engine: Engine) {
+fn check_failed_update_keeps_state(params: SmootherParams) -> Smoother {
     let seq = OnlineSequence::generate(&small_params(45)).unwrap();
-    let mut s = run(engine, &seq, 40);
+    let mut s = run_with(params.clone(), &seq, 40);
+    let summarized = s.local.summarized_factors();
     let before_values = s.estimate().clone();
     let before_chi2 = s.chi2();
     let before_factors = s.num_factors();
@@ -184,14 +186,16 @@ fn check_failed_update_keeps_state(engine: Engine) {
     assert_eq!(s.estimate(), &before_values);
     // The same step without the bad variable then gives exactly what a smoother that never saw
     // the failures gives.
+    assert_eq!(s.local.summarized_factors(), summarized);
     s.update(step.factors(), init).unwrap();
-    let reference = run(engine, &seq, 41);
+    let reference = run_with(params, &seq, 41);
     assert_eq!(s.estimate(), reference.estimate());
+    s
 }
 
 #[test]
 fn refactor_engine_failed_update_keeps_state() {
-    check_failed_update_keeps_state(Engine::Refactor);
+    check_failed_update_keeps_state(engine_params(Engine::Refactor));
 }
 
 fn check_marginals_match_dense_inverse(engine: Engine) {
@@ -257,7 +261,84 @@ fn local_engine_is_deterministic() {
 
 #[test]
 fn local_engine_failed_update_keeps_state() {
-    check_failed_update_keeps_state(Engine::Local);
+    check_failed_update_keeps_state(engine_params(Engine::Local));
+}
+
+/// Lazy updates, whose landmarks keep summaries: a failed update restores those too (the next
+/// update then gives bit for bit what a smoother that never saw the failure gives).
+#[test]
+fn lazy_failed_update_keeps_state_and_summaries() {
+    let s = check_failed_update_keeps_state(lazy_params(1e-5));
+    assert!(s.local.summarized_factors() > 0);
+}
+
+fn lazy_params(decrease_tolerance: f64) -> SmootherParams {
+    SmootherParams {
+        decrease_tolerance,
+        relinearize_threshold: 0.1,
+        lazy_relinearization: true,
+        ..SmootherParams::default()
+    }
+}
+
+/// Landmark summaries change how updates compute, not where they end: with and without them
+/// lazy updates stay within a hair of each other step by step, and settle at the same batch
+/// optimum.
+#[test]
+fn landmark_summaries_change_the_arithmetic_not_the_outcome() {
+    let seq = OnlineSequence::generate(&small_params(70)).unwrap();
+    let mut on = Smoother::new(lazy_params(1e-9));
+    let mut off = Smoother::new(SmootherParams {
+        landmark_summaries: false,
+        ..lazy_params(1e-9)
+    });
+    let mut all: Vec<Box<dyn Factor>> = Vec::new();
+    let mut most = 0;
+    for step in &seq.steps {
+        all.extend(step.factors());
+        for s in [&mut on, &mut off] {
+            let init = step.initial_values_from(s.estimate(), &seq.camera);
+            s.update(step.factors(), init).unwrap();
+        }
+        most = most.max(on.local.summarized_factors());
+        let (a, b) = (
+            total_chi2(&all, on.estimate()).unwrap(),
+            total_chi2(&all, off.estimate()).unwrap(),
+        );
+        assert!(
+            (a - b).abs() <= 1e-6 * b,
+            "step {}: chi2 {a} with summaries, {b} without",
+            step.index
+        );
+    }
+    assert_eq!(off.local.summarized_factors(), 0);
+    assert!(
+        most > all.len() / 4,
+        "at most {most} of {} summarised",
+        all.len()
+    );
+    let (_, batch_chi2) = dense_batch(&all, on.estimate());
+    for s in [&mut on, &mut off] {
+        s.settle().unwrap();
+        let settled = total_chi2(&all, s.estimate()).unwrap();
+        assert!(
+            (settled - batch_chi2).abs() / batch_chi2 < 1e-9,
+            "settled at {settled}, batch {batch_chi2}"
+        );
+    }
+    // A settle dissolves every summary.
+    assert_eq!(on.local.summarized_factors(), 0);
+}
+
+/// Rings that reach only the last two updates' factors: what they leave out is bookkept and
+/// joins when it matters, so exact updates still end at the batch optimum every step. (On this
+/// short run that costs more growth rounds, not less work: the window pays on long revisits.)
+#[test]
+fn local_engine_with_a_ring_window_matches_dense_batch_after_every_step() {
+    check_matches_batch_every_step(SmootherParams {
+        ring_window: Some(2),
+        ..SmootherParams::default()
+    });
 }
 
 #[test]
