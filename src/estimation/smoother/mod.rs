@@ -16,7 +16,10 @@
 //! local engine stops early and bookkeeps what it leaves (`UpdateReport::remainder_chi2`);
 //! [`Smoother::settle`] then solves the whole graph to the batch optimum when the caller needs it.
 //! Faster per update, at a measured distance from the optimum in between (`bench smoother`).
-//! `lazy_relinearization` (with a threshold like iSAM2's 0.1) goes further the same way.
+//! `lazy_relinearization` (with a threshold like iSAM2's 0.1) goes further the same way, and with
+//! it landmarks keep summaries of their observations; `ring_factors` and `ring_window` keep a
+//! revisit's region to this pass's observers. Together they keep an update's cost flat lap
+//! after lap (the README's table).
 //!
 //! A failed update (singular system, bad input) returns the error and leaves the smoother exactly
 //! as it was before the call.
