@@ -16,9 +16,9 @@ REFERENCE.md describes (step i adds pose i, its initial value from the file, and
 whose largest pose index is i, landmarks with the first step that sees them; the prior joins
 step 0), and reports the median, p99 (numpy's interpolation, as `sightline solve --incremental
 --json`) and max of `update()`, median over repeats per step, with the chi2 iSAM2 ends at. It
-runs before the batch solve, so with --repeats 1 its first update is cold, as in one run of
-`sightline solve`.
-Compare with `sightline solve FILE --incremental --prior-sigma 0.01 --json` run beside it.
+runs before the batch solve, so with --repeats 1 the first file's first update is cold, as in
+one run of `sightline solve`; later files in the same process find iSAM2 warm. For a cold
+comparison file by file, `benches/isam2_side_by_side.py` runs one file per process for both.
 """
 import argparse
 import json
@@ -143,7 +143,8 @@ def main():
     args = ap.parse_args()
     out = {"gtsam_version": gtsam.__version__ if hasattr(gtsam, "__version__") else "4.3.0", "datasets": {}}
     for path in args.files:
-        # iSAM2 first, so its first update is as cold as `sightline solve --incremental`'s.
+        # iSAM2 first, so (for the first file) its first update is as cold as
+        # `sightline solve --incremental`'s.
         row = run_isam2(path, args.repeats) if args.isam2 else {}
         row.update(run(path, args.repeats))
         out["datasets"][path.rsplit("/", 1)[-1]] = row
