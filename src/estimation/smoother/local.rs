@@ -244,6 +244,21 @@ impl Round {
     }
 }
 
+/// Factor `f`'s hub, linearisation, and its Jacobians for the hub and for the other variable
+/// (`f` must be summarisable: two variables, one of them a point).
+fn summarisable<'a>(
+    hub: &[Option<(u32, u8)>],
+    cache: &'a [Option<Cached>],
+    f: usize,
+) -> (u32, &'a Cached, &'a DMatrix<f64>, &'a DMatrix<f64>) {
+    let (h, pos) = hub[f].expect("summarised factors have a hub");
+    let c = cache[f]
+        .as_ref()
+        .expect("summarised factors are linearised");
+    let pos = pos as usize;
+    (h, c, &c.linear.jacobians[pos], &c.linear.jacobians[1 - pos])
+}
+
 /// `y += A x` for a column-major `A` (no allocation, any sizes that agree).
 fn gemv_acc(y: &mut [f64], a: &DMatrix<f64>, x: &[f64]) {
     let m = a.nrows();
@@ -493,12 +508,7 @@ impl LocalEngine {
         join: bool,
         undo: &mut Undo,
     ) -> f64 {
-        let (hub, hpos) = self.hub[i].expect("summarised factors have a hub");
-        let c = self.cache[i]
-            .as_ref()
-            .expect("summarised factors are linearised");
-        let jh = &c.linear.jacobians[hpos as usize];
-        let jo = &c.linear.jacobians[1 - hpos as usize];
+        let (hub, c, jh, jo) = summarisable(&self.hub, &self.cache, i);
         let m = c.linear.b.len();
         let d = jh.ncols();
         // r0 = b + J_o o_other on the stack (observations have a few rows).
@@ -1212,13 +1222,9 @@ impl LocalEngine {
                 if !self.in_summary[f] {
                     continue;
                 }
-                let (_, hpos) = self.hub[f].expect("summarised factors have a hub");
-                let c = self.cache[f]
-                    .as_ref()
-                    .expect("summarised factors are linearised");
-                let jh = &c.linear.jacobians[hpos as usize];
-                let jo = &c.linear.jacobians[1 - hpos as usize];
-                let other = self.factor_vars[f][1 - hpos as usize];
+                let (hub, _, jh, jo) = summarisable(&self.hub, &self.cache, f);
+                let fv = &self.factor_vars[f];
+                let other = if fv[0] == hub { fv[1] } else { fv[0] };
                 let ou = other as usize;
                 if self.var_mark[ou] != epoch {
                     self.var_mark[ou] = epoch;

@@ -559,12 +559,26 @@ fn settle_falls_back_to_levenberg_marquardt_when_gauss_newton_stops_short() {
 #[test]
 fn bounded_updates_and_settle_are_deterministic() {
     let seq = OnlineSequence::generate(&small_params(60)).unwrap();
+    let bounded = SmootherParams {
+        decrease_tolerance: 1e-5,
+        max_region_variables: Some(15),
+        ..SmootherParams::default()
+    };
+    // Lazy, with landmark summaries and short, windowed rings.
+    let lazy = SmootherParams {
+        ring_factors: Some(8),
+        ring_window: Some(5),
+        ..lazy_params(1e-6)
+    };
+    for params in [bounded, lazy] {
+        check_deterministic_with(&seq, params);
+    }
+}
+
+/// Two runs of the same updates and settle give bit-identical results.
+fn check_deterministic_with(seq: &OnlineSequence, params: SmootherParams) {
     let go = || {
-        let mut s = Smoother::new(SmootherParams {
-            decrease_tolerance: 1e-5,
-            max_region_variables: Some(15),
-            ..SmootherParams::default()
-        });
+        let mut s = Smoother::new(params.clone());
         let mut remainders = Vec::new();
         for step in &seq.steps {
             let init = step.initial_values_from(s.estimate(), &seq.camera);
