@@ -9,13 +9,12 @@ use std::time::Instant;
 
 use anyhow::Context;
 
-use sightline::estimation::smoother::SmootherParams;
 use sightline::estimation::smoother::bench::run_online;
 use sightline::estimation::synthetic::SyntheticParams;
 use sightline::io::Dataset;
 use sightline::io::pipeline::{InitMode, SolveOptions, percentile, solve_dataset};
 
-use super::smoother_args::SmootherArgs;
+use super::smoother_args::{Preset, SmootherArgs};
 use super::solve::WallClock;
 
 /// Datasets shipped in `tests/data`, smallest first.
@@ -45,8 +44,10 @@ Smoother::update: median and p99 update time over the 200 updates ending at keyf
 5,000 (and at the end of every lap), with the online chi2 against a batch Gauss-Newton solve of \
 the same graph at 1,000 keyframes and at the end (chi2_gap_rel = (online - batch) / batch). \
 After the last update one Smoother::settle runs, timed, and its distance from the batch \
-optimum is reported. --decrease-tolerance and --max-region give bounded updates (faster, a \
-bookkept remainder left pending). --online-keyframes shortens the run; the 5,000-keyframe \
+optimum is reported. The online sequence runs with --preset online (SmootherParams::online_flight: \
+bounded, lazy, short windowed rings, landmark summaries) unless told --preset exact (the batch \
+optimum after every update; about 7 minutes); the other smoother flags adjust the preset. \
+--online-keyframes shortens the run; the 5,000-keyframe \
 figures are then absent. Peak memory is \
 the process's VmHWM. Build with --release for meaningful figures.")]
 pub struct BenchSmootherArgs {
@@ -260,10 +261,9 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         };
         let start = Instant::now();
         let mut clock = || start.elapsed().as_secs_f64();
-        let smoother = args.smoother.apply(SmootherParams::default())?;
-        let decrease_tolerance = smoother.decrease_tolerance;
-        let run =
-            run_online(&params, smoother, &[1000, n], &mut clock).context("online sequence")?;
+        let smoother = args.smoother.params(Preset::Online)?;
+        let run = run_online(&params, smoother.clone(), &[1000, n], &mut clock)
+            .context("online sequence")?;
         let total_s = start.elapsed().as_secs_f64();
         let w1000 = run
             .window(1000)
@@ -300,13 +300,14 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             max_ms: run.step_s.iter().fold(0.0f64, |m, s| m.max(s * 1e3)),
             chi2_gap_rel_1000: gap(1000),
             chi2_gap_rel_end: gap(n),
-            decrease_tolerance,
-            max_region_variables: args.smoother.max_region,
-            lazy_relinearize_threshold: args.smoother.relinearize_threshold,
-            ring_factors: args.smoother.ring_factors,
-            ring_window: args.smoother.ring_window,
-            landmark_summaries: args.smoother.relinearize_threshold.is_some()
-                && !args.smoother.no_landmark_summaries,
+            decrease_tolerance: smoother.decrease_tolerance,
+            max_region_variables: smoother.max_region_variables,
+            lazy_relinearize_threshold: smoother
+                .lazy_relinearization
+                .then_some(smoother.relinearize_threshold),
+            ring_factors: smoother.ring_factors,
+            ring_window: smoother.ring_window,
+            landmark_summaries: smoother.lazy_relinearization && smoother.landmark_summaries,
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {

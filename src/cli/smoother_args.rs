@@ -3,11 +3,34 @@
 use anyhow::ensure;
 use sightline::estimation::smoother::SmootherParams;
 
-/// Flags that tune `Smoother::update`; each is the smoother's default when absent.
+/// A named set of smoother settings that the other flags then adjust.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preset {
+    /// Exact updates: the estimate is the batch optimum after every update.
+    Exact,
+    /// `SmootherParams::online_flight()`: --decrease-tolerance 1e-6 --relinearize-threshold 0.1
+    /// --ring-factors 20 --ring-window 20, landmark summaries; a settle reaches the optimum.
+    Online,
+}
+
+impl Preset {
+    /// The settings this preset names.
+    pub fn params(self) -> SmootherParams {
+        match self {
+            Preset::Exact => SmootherParams::default(),
+            Preset::Online => SmootherParams::online_flight(),
+        }
+    }
+}
+
+/// Flags that tune `Smoother::update`; each adjusts the preset's value.
 #[derive(clap::Args, Clone, Debug)]
 pub struct SmootherArgs {
+    /// The settings the other flags adjust [default: exact for solve, online for bench].
+    #[arg(long, value_enum, value_name = "NAME")]
+    pub preset: Option<Preset>,
     /// The solved region grows until the chi2 decrease still available outside it is at most
-    /// this fraction of chi2 [default: the smoother's, 1e-9]. Looser is faster per update, and
+    /// this fraction of chi2 [exact: 1e-9, online: 1e-6]. Looser is faster per update, and
     /// leaves a bookkept remainder for a settle.
     #[arg(long, value_name = "F")]
     pub decrease_tolerance: Option<f64>,
@@ -36,8 +59,10 @@ pub struct SmootherArgs {
 }
 
 impl SmootherArgs {
-    /// `base` with these flags applied; a bad value is an error naming its flag.
-    pub fn apply(&self, base: SmootherParams) -> anyhow::Result<SmootherParams> {
+    /// The preset (`--preset`, else `default`) with these flags applied; a bad value is an
+    /// error naming its flag.
+    pub fn params(&self, default: Preset) -> anyhow::Result<SmootherParams> {
+        let base = self.preset.unwrap_or(default).params();
         for (flag, value) in [
             ("--decrease-tolerance", self.decrease_tolerance),
             ("--relinearize-threshold", self.relinearize_threshold),

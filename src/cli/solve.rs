@@ -13,7 +13,7 @@ use sightline::estimation::{Key, Values, Variable};
 use sightline::io::pipeline::{InitMode, SolveOptions, SolveOutcome, percentile, solve_dataset};
 use sightline::io::{Dataset, with_values, write_g2o, write_tum};
 
-use super::smoother_args::SmootherArgs;
+use super::smoother_args::{Preset, SmootherArgs};
 
 /// Batch method.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -156,13 +156,13 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
     if args.stage_poses == 0 {
         bail!("--stage-poses must be at least 1");
     }
-    let smoother = args.smoother.apply(SmootherParams {
+    let smoother = SmootherParams {
         engine: match args.engine {
             EngineArg::Local => Engine::Local,
             EngineArg::Refactor => Engine::Refactor,
         },
-        ..SmootherParams::default()
-    })?;
+        ..args.smoother.params(Preset::Exact)?
+    };
     let dataset = Dataset::load(&args.file)?;
     let marginal = match args.marginal.as_deref() {
         None => None,

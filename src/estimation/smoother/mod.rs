@@ -124,6 +124,26 @@ impl Default for SmootherParams {
     }
 }
 
+impl SmootherParams {
+    /// Settings for long flights that revisit their path: bounded updates (`decrease_tolerance`
+    /// 1e-6), lazy relinearisation past 0.1 with landmark summaries, and rings through each
+    /// variable's newest 20 factors from the last 20 updates. Updates then cost about what a
+    /// first pass's do, lap after lap, and leave a bookkept remainder (about 1e-3 of chi2 at
+    /// most on the benchmark flight) that [`Smoother::settle`] removes when the optimum itself
+    /// is needed. The default is exact updates instead.
+    pub fn online_flight() -> Self {
+        SmootherParams {
+            decrease_tolerance: 1e-6,
+            relinearize_threshold: 0.1,
+            lazy_relinearization: true,
+            ring_factors: Some(20),
+            ring_window: Some(20),
+            landmark_summaries: true,
+            ..SmootherParams::default()
+        }
+    }
+}
+
 /// What one `update` did. The smoother reads no clock: the caller times `update`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct UpdateReport {

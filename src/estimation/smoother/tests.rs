@@ -341,6 +341,50 @@ fn local_engine_with_a_ring_window_matches_dense_batch_after_every_step() {
     });
 }
 
+/// The online-flight preset (bounded, lazy, summaries, short windowed rings) over three laps:
+/// every update's estimate stays close to the batch optimum of the graph so far, and one
+/// settle reaches it.
+#[test]
+fn online_flight_preset_stays_near_the_optimum_and_settles_onto_it() {
+    let seq = OnlineSequence::generate(&small_params(90)).unwrap();
+    let mut s = Smoother::new(SmootherParams::online_flight());
+    let mut all: Vec<Box<dyn Factor>> = Vec::new();
+    let mut batch_start = Values::new();
+    let (mut worst, mut summarised) = (0.0f64, 0);
+    for step in &seq.steps {
+        let init = step.initial_values_from(s.estimate(), &seq.camera);
+        for (k, v) in init.iter() {
+            batch_start.insert_variable(k, v.clone());
+        }
+        all.extend(step.factors());
+        s.update(step.factors(), init).unwrap();
+        summarised = summarised.max(s.local.summarized_factors());
+        let (batch, batch_chi2) = dense_batch(&all, &batch_start);
+        batch_start = batch;
+        let online = total_chi2(&all, s.estimate()).unwrap();
+        let gap = (online - batch_chi2) / batch_chi2.max(1e-9);
+        worst = worst.max(gap);
+        assert!(
+            gap < GAP_BOUND,
+            "step {}: chi2 {online} against the batch optimum {batch_chi2} (gap {gap:e})",
+            step.index
+        );
+    }
+    assert!(summarised > 0, "no landmark was ever summarised");
+    let end = total_chi2(&all, s.estimate()).unwrap();
+    let (_, batch_chi2) = dense_batch(&all, &batch_start);
+    s.settle().unwrap();
+    let settled = total_chi2(&all, s.estimate()).unwrap();
+    assert!(
+        (settled - batch_chi2).abs() / batch_chi2 < 1e-9,
+        "settled at {settled} from {end}, batch {batch_chi2} (worst gap on the way {worst:e})"
+    );
+}
+
+/// How far above the optimum (relative chi2) the online-flight preset may be between settles on
+/// the short test flight; the worst step measured 1.1e-5.
+const GAP_BOUND: f64 = 1e-4;
+
 #[test]
 fn local_engine_marginals_match_dense_inverse() {
     check_marginals_match_dense_inverse(Engine::Local);
