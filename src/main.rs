@@ -39,8 +39,44 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("sightline: error: {err:#}");
+            eprintln!("sightline: error: {}", error_chain(&err));
             ExitCode::FAILURE
         }
+    }
+}
+
+/// The error and its causes joined by ": ", skipping a cause whose text the message so far
+/// already ends with (our error types print their source, and anyhow's `{:#}` would repeat it).
+fn error_chain(err: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in err.chain() {
+        let part = cause.to_string();
+        if text.ends_with(&part) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&part);
+    }
+    text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_chain;
+
+    #[test]
+    fn error_chain_names_each_cause_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let err = anyhow::Error::new(sightline::io::IoError::Read {
+            path: "a.g2o".into(),
+            source: io,
+        })
+        .context("loading the graph");
+        assert_eq!(
+            error_chain(&err),
+            "loading the graph: a.g2o: cannot read: no such file"
+        );
     }
 }
