@@ -35,8 +35,10 @@ const LARGE: &[&str] = &["w10000.graph", "parking-garage.g2o"];
 #[command(after_long_help = "\
 For each dataset: LM from the file's initial values (staged for dead-reckoned files such as \
 victoria_park.txt) with the gauge prior sigma 0.01 on the first pose, the median over --repeats \
-runs of the solve time, the time per iteration and the final-pose marginal time, and chi2_final. \
-Datasets come from tests/data; the large ones (w10000.graph, parking-garage.g2o) from \
+runs of the solve time, the time per iteration and the final-pose marginal time, the peak RSS \
+while it ran (what was resident before included), and chi2_final; 'GTSAM ref' is the LM time of \
+GTSAM's reference run in tests/data/reference (another machine; benches/gtsam_compare.py times \
+GTSAM on this one). Datasets come from tests/data; the large ones (w10000.graph, parking-garage.g2o) from \
 $SIGHTLINE_DATA, ../shared/data next to the repository, or /work/shared/data, and are reported \
 as skipped when absent. Then the seeded synthetic online sequence (5,000 UAV keyframes, ~10 \
 range-azimuth-elevation observations each, a lap every 1,000 keyframes) fed through \
@@ -44,12 +46,11 @@ Smoother::update: median and p99 update time over the 200 updates ending at keyf
 5,000 (and at the end of every lap), with the online chi2 against a batch Gauss-Newton solve of \
 the same graph at 1,000 keyframes and at the end (chi2_gap_rel = (online - batch) / batch). \
 After the last update one Smoother::settle runs, timed, and its distance from the batch \
-optimum is reported. The online sequence runs with --preset online (SmootherParams::online_flight: \
-bounded, lazy, short windowed rings, landmark summaries) unless told --preset exact (the batch \
-optimum after every update; about 7 minutes); the other smoother flags adjust the preset. \
---online-keyframes shortens the run; the 5,000-keyframe \
-figures are then absent. Peak memory is \
-the process's VmHWM. Build with --release for meaningful figures.")]
+optimum is reported. The online sequence runs with --preset online \
+(SmootherParams::online_flight: bounded, lazy, short windowed rings, landmark summaries) unless \
+told --preset exact (the batch optimum after every update; about 7 minutes); the other smoother \
+flags adjust the preset. --online-keyframes shortens the run; the 5,000-keyframe figures are \
+then absent. Peak memory is the process's VmHWM. Build with --release for meaningful figures.")]
 pub struct BenchSmootherArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
@@ -79,6 +80,9 @@ struct DatasetRow {
     chi2_final: f64,
     iterations: usize,
     init: &'static str,
+    /// Peak RSS while this dataset ran (loaded, solved, marginal), what was resident before
+    /// included.
+    peak_rss_mb: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     gtsam_lm_time_s: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -165,6 +169,13 @@ fn large_dirs() -> Vec<PathBuf> {
 }
 
 /// Peak resident set size of this process (VmHWM), MB.
+/// Resets the process's peak RSS (VmHWM) to its current RSS, so the next [`peak_rss_mb`] is the
+/// peak since now (Linux: `5` to `/proc/self/clear_refs`). Where that is refused, peaks stay
+/// cumulative.
+fn reset_peak_rss() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
 fn peak_rss_mb() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
@@ -225,6 +236,7 @@ fn bench_dataset(path: &Path, repeats: usize, reference_dir: &Path) -> anyhow::R
         } else {
             "file"
         },
+        peak_rss_mb: None,
         gtsam_lm_time_s: gtsam_time,
         gtsam_chi2_final: gtsam_chi2,
     })
@@ -337,8 +349,10 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         if !args.json {
             eprintln!("bench smoother: {name} ...");
         }
-        let row = bench_dataset(&path, args.repeats, &shipped)
+        reset_peak_rss();
+        let mut row = bench_dataset(&path, args.repeats, &shipped)
             .with_context(|| format!("{}", path.display()))?;
+        row.peak_rss_mb = peak_rss_mb();
         datasets.insert(name, row);
     }
     let report = Report {
@@ -361,15 +375,16 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
 fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
     writeln!(
         out,
-        "{:<36} {:>6} {:>5} {:>10} {:>12} {:>11} {:>16} {:>12} {:>8}",
+        "{:<36} {:>6} {:>5} {:>10} {:>12} {:>11} {:>9} {:>16} {:>13} {:>8}",
         "dataset",
         "init",
         "iters",
         "solve (s)",
         "per iter (s)",
         "marg. (s)",
+        "peak (MB)",
         "chi2_final",
-        "GTSAM LM (s)",
+        "GTSAM ref (s)",
         "ratio"
     )?;
     for (name, d) in &r.datasets {
@@ -379,13 +394,14 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
         };
         writeln!(
             out,
-            "{:<36} {:>6} {:>5} {:>10.4} {:>12.5} {:>11.5} {:>16.9e} {:>12} {:>8}",
+            "{:<36} {:>6} {:>5} {:>10.4} {:>12.5} {:>11.5} {:>9} {:>16.9e} {:>13} {:>8}",
             name,
             d.init,
             d.iterations,
             d.solve_s,
             d.per_iteration_s,
             d.marginal_s,
+            d.peak_rss_mb.map_or("-".into(), |m| format!("{m:.0}")),
             d.chi2_final,
             gtsam,
             ratio
