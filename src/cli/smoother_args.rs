@@ -40,7 +40,7 @@ pub struct SmootherArgs {
     pub max_region: Option<usize>,
     /// Lazy relinearisation, as iSAM2's (whose default is 0.1): a variable is relinearised only
     /// once it has moved this far (tangent ∞-norm) from its linearisation point, so updates end
-    /// at the optimum of the linear models and a settle at the batch optimum. Without it every
+    /// at the optimum of the linear models, and a settle at the batch optimum of their basin. Without it every
     /// update relinearises whatever moved.
     #[arg(long, value_name = "F")]
     pub relinearize_threshold: Option<f64>,

@@ -14,8 +14,10 @@
 //!
 //! **Bounded updates.** With a looser `decrease_tolerance` or a `max_region_variables` budget the
 //! local engine stops early and bookkeeps what it leaves (`UpdateReport::remainder_chi2`);
-//! [`Smoother::settle`] then solves the whole graph to the batch optimum when the caller needs it.
-//! Faster per update, at a measured distance from the optimum in between (`bench smoother`).
+//! [`Smoother::settle`] then solves the whole graph to the batch optimum when the caller needs it
+//! (the optimum of the estimate's basin: on a dead-reckoned graph with long loops, such as Victoria
+//! Park, loose enough updates can leave the basin exact ones stay in). Faster per update, at a
+//! measured distance from the optimum in between (`bench smoother`).
 //! `lazy_relinearization` (with a threshold like iSAM2's 0.1) goes further the same way, and with
 //! it landmarks keep summaries of their observations; `ring_factors` and `ring_window` keep a
 //! revisit's region to this pass's observers. Together they keep an update's cost flat lap
@@ -314,8 +316,10 @@ impl Smoother {
 
     /// Gauss-Newton on the whole graph until the step's predicted chi2 decrease is at most
     /// [`SETTLE_TOLERANCE`] of chi2 (Levenberg-Marquardt if Gauss-Newton stalls): the batch
-    /// optimum, whatever bounded updates left pending. After exact updates there is little left
-    /// to do. On error the smoother is left as it was.
+    /// optimum of the current estimate's basin, whatever bounded updates left pending. Updates
+    /// loose enough to leave that basin (lazy relinearisation or short rings at a tolerance of
+    /// 1e-4 on Victoria Park) end elsewhere than exact updates would. After exact updates there
+    /// is little left to do. On error the smoother is left as it was.
     pub fn settle(&mut self) -> Result<UpdateReport, EstimationError> {
         let chi2_before = self.chi2;
         let report = match self.params.engine {
