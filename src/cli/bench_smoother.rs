@@ -38,9 +38,9 @@ victoria_park.txt) with the gauge prior sigma 0.01 on the first pose, the median
 runs of the solve time, the time per iteration and the final-pose marginal time, the peak RSS \
 while it ran (what was resident before included), and chi2_final; 'GTSAM ref' is the LM time of \
 GTSAM's reference run in tests/data/reference (another machine; benches/gtsam_compare.py times \
-GTSAM on this one). Datasets come from tests/data; the large ones (w10000.graph, parking-garage.g2o) from \
-$SIGHTLINE_DATA, ../shared/data next to the repository, or /work/shared/data, and are reported \
-as skipped when absent. Then the seeded synthetic online sequence (5,000 UAV keyframes, ~10 \
+GTSAM on this one). Datasets come from tests/data; the large ones (w10000.graph, \
+parking-garage.g2o) from $SIGHTLINE_DATA, ../shared/data next to the repository, or \
+/work/shared/data, and are reported as skipped when absent. Then the seeded synthetic online sequence (5,000 UAV keyframes, ~10 \
 range-azimuth-elevation observations each, a lap every 1,000 keyframes) fed through \
 Smoother::update: median and p99 update time over the 200 updates ending at keyframe 1,000 and \
 5,000 (and at the end of every lap), with the online chi2 against a batch Gauss-Newton solve of \
@@ -168,7 +168,6 @@ fn large_dirs() -> Vec<PathBuf> {
     dirs
 }
 
-/// Peak resident set size of this process (VmHWM), MB.
 /// Resets the process's peak RSS (VmHWM) to its current RSS, so the next [`peak_rss_mb`] is the
 /// peak since now (Linux: `5` to `/proc/self/clear_refs`). Where that is refused, peaks stay
 /// cumulative.
@@ -176,6 +175,7 @@ fn reset_peak_rss() {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
 }
 
+/// Peak resident set size of this process (VmHWM), MB.
 fn peak_rss_mb() -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
@@ -319,7 +319,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
                 .then_some(smoother.relinearize_threshold),
             ring_factors: smoother.ring_factors,
             ring_window: smoother.ring_window,
-            landmark_summaries: smoother.lazy_relinearization && smoother.landmark_summaries,
+            landmark_summaries: smoother.landmark_summaries_active(),
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {

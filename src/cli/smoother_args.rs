@@ -9,7 +9,7 @@ pub enum Preset {
     /// Exact updates: the estimate is the batch optimum after every update.
     Exact,
     /// `SmootherParams::online_flight()`: --decrease-tolerance 1e-6 --relinearize-threshold 0.1
-    /// --ring-factors 20 --ring-window 20, landmark summaries; a settle reaches the optimum.
+    /// --ring-factors 20 --ring-window 20, landmark summaries; a settle removes the remainder.
     Online,
 }
 
@@ -40,8 +40,8 @@ pub struct SmootherArgs {
     pub max_region: Option<usize>,
     /// Lazy relinearisation, as iSAM2's (whose default is 0.1): a variable is relinearised only
     /// once it has moved this far (tangent ∞-norm) from its linearisation point, so updates end
-    /// at the optimum of the linear models, and a settle at the batch optimum of their basin. Without it every
-    /// update relinearises whatever moved.
+    /// at the optimum of the linear models, and a settle at the batch optimum of their basin.
+    /// Without it every update relinearises whatever moved.
     #[arg(long, value_name = "F")]
     pub relinearize_threshold: Option<f64>,
     /// A ring of neighbours follows at most N of each variable's newest factors (a landmark's

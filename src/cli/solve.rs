@@ -359,7 +359,7 @@ impl Summary {
                     lazy_relinearization: p.lazy_relinearization,
                     ring_factors: p.ring_factors,
                     ring_window: p.ring_window,
-                    landmark_summaries: p.lazy_relinearization && p.landmark_summaries,
+                    landmark_summaries: p.landmark_summaries_active(),
                     max_region_variables: p.max_region_variables,
                 }
             }),

@@ -13,8 +13,8 @@
 //! many each round) and the solve goes on from where it stopped; a region past half of the
 //! variables becomes the whole graph. A routine step stays local; a loop closure grows `R` over
 //! the loop in a few rounds. With `ring_factors` a ring follows only each variable's newest
-//! factors, so a landmark seen on many laps brings its latest observers, not all of them. The bookkeeping can underestimate what a loop-wide smooth mode
-//! still holds (by ~100× on the benchmark flight), hence the small default tolerance; `bench
+//! factors, so a landmark seen on many laps brings its latest observers, not all of them. The
+//! bookkeeping can underestimate what a loop-wide smooth mode still holds (by ~100× on the benchmark flight), hence the small default tolerance; `bench
 //! smoother` measures the distance from a batch solve.
 //!
 //! **Linearisation.** Every variable has a linearisation point `θ` and every factor a cached
@@ -1328,7 +1328,8 @@ impl LocalEngine {
         exact_threshold: f64,
         undo: &mut Undo,
     ) -> Result<RoundReport, EstimationError> {
-        let summaries = (params.lazy_relinearization && params.landmark_summaries)
+        let summaries = params
+            .landmark_summaries_active()
             .then_some(params.relinearize_threshold);
         let mut round = self.round(factors, values, region, region_epoch, summaries, undo)?;
         let mut report = RoundReport {

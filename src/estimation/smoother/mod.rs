@@ -127,6 +127,11 @@ impl Default for SmootherParams {
 }
 
 impl SmootherParams {
+    /// Whether updates keep landmark summaries: asked for, and only with lazy relinearisation.
+    pub fn landmark_summaries_active(&self) -> bool {
+        self.lazy_relinearization && self.landmark_summaries
+    }
+
     /// Settings for long flights that revisit their path: bounded updates (`decrease_tolerance`
     /// 1e-6), lazy relinearisation past 0.1 with landmark summaries, and rings through each
     /// variable's newest 20 factors from the last 20 updates. Updates then cost about what a
