@@ -7,8 +7,10 @@
 //! - [`scenario`]: the thesis experiment, offline (pure, plus figure rendering to strings).
 //! - [`io`]: graph files (g2o, GTSAM formats) and trajectories (TUM).
 //! - [`mav`]: the MAVLink adapter: dialect, typed events and commands, protocol state machines.
+//! - [`daemon`]: the companion-computer daemon: keyframes, map, planning, MAVLink session.
 //! - [`sitl`]: the simulated vehicle and world, and its MAVLink wiring.
 
+pub mod daemon;
 pub mod estimation;
 pub mod io;
 pub mod mav;

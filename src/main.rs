@@ -16,6 +16,12 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// The built-in demo: the SITL and the daemon in one process fly survey, plan and goal.
+    Demo(cli::daemon::DemoArgs),
+    /// The companion-computer daemon on a MAVLink link (DESIGN §7).
+    Run(cli::daemon::RunArgs),
+    /// A recorded flight (.tlog) through the daemon's pipeline again.
+    Replay(cli::daemon::ReplayArgs),
     /// Batch or incremental smoothing of a graph file (g2o or GTSAM formats).
     Solve(cli::solve::SolveArgs),
     /// Benchmarks: the smoother and the planner.
@@ -30,6 +36,9 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(args) => cli::daemon::demo(args),
+        Command::Run(args) => cli::daemon::run(args),
+        Command::Replay(args) => cli::daemon::replay(args),
         Command::Solve(args) => cli::solve::run(args),
         Command::Bench(cli::BenchCommand::Smoother(args)) => cli::bench_smoother::run(args),
         Command::Bench(cli::BenchCommand::Planner(args)) => cli::bench_planner::run(args),

@@ -2,6 +2,7 @@
 
 pub mod bench_planner;
 pub mod bench_smoother;
+pub mod daemon;
 pub mod scenario;
 pub mod sitl;
 pub mod smoother_args;

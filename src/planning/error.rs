@@ -27,6 +27,14 @@ pub enum PlanError {
         /// What it must satisfy.
         why: &'static str,
     },
+    /// A configuration file could not be read, parsed or validated.
+    #[error("{source_name}: {message}")]
+    Config {
+        /// The file (or built-in text) it came from.
+        source_name: String,
+        /// What is wrong, naming the key and the value.
+        message: String,
+    },
     /// A candidate file could not be parsed.
     #[error("cannot parse candidates: {0}")]
     Parse(String),

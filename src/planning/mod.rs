@@ -9,6 +9,7 @@
 //!   candidate in parallel. [`Planner::plan_naive`] is the re-factorisation reference.
 
 pub mod candidate;
+pub mod config;
 pub mod error;
 mod fast;
 pub mod marginal;
@@ -20,6 +21,7 @@ pub mod report;
 pub mod synthetic;
 
 pub use candidate::{Candidate, Control, parse_candidates_json, parse_candidates_toml};
+pub use config::{default_planner_params, load_planner_params, planner_params_from_toml};
 pub use error::PlanError;
 pub use marginal::{
     FactoredInformation, JointCovariance, Layout, MarginalSource, SparseInformation,

@@ -20,22 +20,16 @@ use crate::planning::{
     SparseInformation,
 };
 
-/// The planner defaults shipped in `config/planner.toml`.
-pub const PLANNER_TOML: &str = include_str!("../../config/planner.toml");
+pub use crate::planning::config::PLANNER_TOML;
 
 /// Parses planner parameters from TOML (every key optional), validated.
 pub fn planner_params_from_toml(text: &str) -> Result<PlannerParams, ScenarioError> {
-    let p: PlannerParams = toml::from_str(text)
-        .map_err(|e| ScenarioError::Parse(format!("planner parameters: {e}")))?;
-    p.validate()
-        .map_err(|e| ScenarioError::Planning(e.to_string()))?;
-    Ok(p)
+    crate::planning::planner_params_from_toml(text).map_err(|e| ScenarioError::Parse(e.to_string()))
 }
 
 /// The planner defaults of `config/planner.toml`.
 pub fn default_planner_params() -> PlannerParams {
-    // The shipped file is tested to parse; fall back to the built-in defaults all the same.
-    planner_params_from_toml(PLANNER_TOML).unwrap_or_default()
+    crate::planning::default_planner_params()
 }
 
 /// How to run a scenario.

@@ -1,0 +1,565 @@
+//! `sightline demo`: the SITL and the daemon in one process, real MAVLink frames both ways on a
+//! virtual clock, faster than real time. The daemon flies the world's survey, plans at its end,
+//! uploads the winner and flies it to the goal; the report compares its estimate with the
+//! SITL's ground truth, which only this report reads.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::DaemonError;
+use super::config::DaemonConfig;
+use super::library::{load_library, planner_params};
+use super::pipeline::{Decision, Input, Output, Pipeline};
+use super::qgc_wpl;
+use super::session::Session;
+use super::tlog::{TlogWriter, frame_bytes};
+use crate::estimation::smoother::SmootherParams;
+use crate::mav::dialect::{DialectMessage, MavMessage};
+use crate::mav::frame::{DecodeEvent, Frame, FrameDecoder, FrameEncoder};
+use crate::perception::IdentificationMode;
+use crate::sitl::autopilot::{Autopilot, AutopilotOptions, Dest, Out};
+use crate::sitl::link::{landmark_message, raw_command_ack};
+use crate::sitl::sim::TruthSample;
+use crate::sitl::world::World;
+
+/// The step of the virtual clock (µs).
+const STEP_US: u64 = 10_000;
+/// The vehicle hovers this long at the goal before the outcome is read (s).
+const SETTLE_AT_GOAL_S: f64 = 3.0;
+/// A demo flight that has not reached the goal by then has failed (virtual s).
+const MAX_FLIGHT_S: f64 = 2_000.0;
+
+/// How to run the demo.
+#[derive(Clone, Debug)]
+pub struct DemoOptions {
+    /// The world file.
+    pub world: PathBuf,
+    /// The planner's identification mode.
+    pub planner: IdentificationMode,
+    /// The SITL's seed (noise, drift, detections); `None` = the world's.
+    pub seed: Option<u64>,
+    /// Virtual seconds per wall second; `None` = as fast as possible.
+    pub speed: Option<f64>,
+    /// Record the daemon's frames to this tlog.
+    pub tlog: Option<PathBuf>,
+    /// The daemon configuration to start from (the demo sets the world's goal, library and
+    /// survey and turns autostart on).
+    pub config: Option<PathBuf>,
+    /// Smoother parameters.
+    pub smoother: SmootherParams,
+}
+
+/// One candidate in the demo's table.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct DemoCandidate {
+    /// Predicted `sqrt(tr Σ_pos)` at its end (m).
+    pub predicted_sqrt_trace_m: f64,
+    /// Look-ahead steps with a re-identification.
+    pub reidentified_steps: Vec<usize>,
+}
+
+/// How the flight ended.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct DemoOutcome {
+    /// `sqrt(tr Σ_pos)` of the estimate at the goal (m).
+    pub final_sqrt_trace_m: f64,
+    /// True distance of the vehicle from the goal (m).
+    pub true_goal_error_m: f64,
+    /// True distance of the vehicle from its own estimate (m).
+    pub true_estimate_error_m: f64,
+    /// `eᵀ Σ⁻¹ e` of the position error (3 degrees of freedom; 11.34 is the 99 % bound).
+    pub nees: f64,
+    /// Re-uploads of the remaining plan after a correction.
+    pub reuploads: u64,
+}
+
+/// Timings.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct DemoTimings {
+    /// Settle plus planner (wall ms).
+    pub plan_ms: f64,
+    /// Trigger received → first MISSION_COUNT sent (wall ms).
+    pub trigger_to_mission_count_ms: f64,
+    /// The whole demo (wall s).
+    pub wall_s: f64,
+    /// Virtual seconds flown per wall second.
+    pub speed_factor: f64,
+}
+
+/// The demo's report (`--json` prints it).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct DemoReport {
+    /// The world's name.
+    pub world: String,
+    /// The planner's mode.
+    pub planner: IdentificationMode,
+    /// The SITL's seed.
+    pub seed: u64,
+    /// The chosen candidate.
+    pub chosen: String,
+    /// Every candidate.
+    pub candidates: std::collections::BTreeMap<String, DemoCandidate>,
+    /// The outcome.
+    pub outcome: DemoOutcome,
+    /// Timings.
+    pub timings: DemoTimings,
+    /// The decision as the daemon logged it.
+    #[serde(skip)]
+    pub decision: Decision,
+    /// Every upload the pipeline asked for, in order.
+    #[serde(skip)]
+    pub uploads: Vec<super::pipeline::Upload>,
+    /// Ground truth along the flight (world ENU), for figures.
+    #[serde(skip)]
+    pub truth_xy: Vec<[f64; 2]>,
+    /// The mapped landmarks (map frame), for figures.
+    #[serde(skip)]
+    pub landmarks_xy: Vec<[f64; 2]>,
+    /// The estimate at each keyframe (map frame), for figures.
+    #[serde(skip)]
+    pub estimate_xy: Vec<[f64; 2]>,
+}
+
+/// The daemon configuration the demo runs for `world`: the shipped file (or `base`) with the
+/// world's goal, its candidate library and survey, autostart on.
+pub fn demo_config(world: &World, base: Option<&Path>) -> Result<DaemonConfig, DaemonError> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let mut cfg = match base {
+        Some(p) => DaemonConfig::load(p)?,
+        None => DaemonConfig::load(&root.join("sightline.toml")).or_else(|_| {
+            DaemonConfig::from_toml(
+                "config/sightline.toml (built in)",
+                super::config::DEFAULT_TOML,
+                &root,
+            )
+        })?,
+    };
+    cfg.planning.goal_m = [world.goal_world.x, world.goal_world.y, world.goal_world.z];
+    cfg.planning.library = PathBuf::from(format!("candidates/{}.toml", world.name));
+    cfg.survey.mission = Some(PathBuf::from(format!(
+        "missions/{}-survey.waypoints",
+        world.name
+    )));
+    cfg.survey.autostart = true;
+    let (lat, lon, alt) = world.origin.to_geodetic(&Vector3::zeros());
+    cfg.origin.lat_deg = lat;
+    cfg.origin.lon_deg = lon;
+    cfg.origin.alt_m = alt;
+    cfg.validate("demo configuration")?;
+    Ok(cfg)
+}
+
+/// Frames the SITL's outputs as its link would.
+struct SitlWire {
+    enc: FrameEncoder,
+}
+
+impl SitlWire {
+    fn encode(&mut self, out: &Out) -> Option<Vec<u8>> {
+        match out {
+            Out::Msg(m) => self.enc.encode(&DialectMessage::from(m.clone())).ok(),
+            Out::Landmark(d) => landmark_message(d).and_then(|m| self.enc.encode(&m).ok()),
+            Out::RawCommandAck {
+                command,
+                result,
+                target_system,
+                target_component,
+            } => raw_command_ack(
+                &mut self.enc,
+                *command,
+                *result,
+                (*target_system, *target_component),
+            ),
+        }
+    }
+}
+
+fn decode_all(dec: &mut FrameDecoder, bytes: &[u8]) -> Vec<Frame> {
+    dec.decode_datagram(bytes)
+        .into_iter()
+        .filter_map(|e| match e {
+            DecodeEvent::Frame(f) => Some(*f),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The daemon side of an in-process flight: session, pipeline, encoder, tlog.
+pub struct DaemonSide {
+    /// The protocol state machine.
+    pub session: Session,
+    /// Estimation and planning.
+    pub pipeline: Pipeline,
+    enc: Option<FrameEncoder>,
+    dec: FrameDecoder,
+    tlog: Option<TlogWriter>,
+    /// Decisions taken, in order.
+    pub decisions: Vec<Decision>,
+    /// Every upload the pipeline asked for (revision, waypoints in the odometry frame).
+    pub uploads: Vec<super::pipeline::Upload>,
+    /// Wall ms of each plan (settle + planner).
+    pub plan_ms: Vec<f64>,
+    /// Wall ms from a trigger to the first MISSION_COUNT after it.
+    pub trigger_to_count_ms: Vec<f64>,
+    trigger_started: Option<Instant>,
+    /// The latest odometry sample seen.
+    pub last_odometry: Option<crate::mav::adapter::OdometrySample>,
+}
+
+impl DaemonSide {
+    /// A daemon for `cfg`.
+    pub fn new(
+        cfg: &DaemonConfig,
+        mode: IdentificationMode,
+        smoother: SmootherParams,
+        tlog: Option<&Path>,
+    ) -> Result<Self, DaemonError> {
+        let candidates = load_library(&cfg.resolve(&cfg.planning.library))?;
+        let params = planner_params(cfg, mode)?;
+        let survey = match &cfg.survey.mission {
+            Some(p) => Some(qgc_wpl::load(&cfg.resolve(p))?),
+            None => None,
+        };
+        Ok(DaemonSide {
+            session: Session::new(cfg.clone(), survey),
+            pipeline: Pipeline::new(cfg, candidates, params, smoother),
+            enc: None,
+            dec: FrameDecoder::new(),
+            tlog: tlog.map(TlogWriter::create).transpose()?,
+            decisions: Vec::new(),
+            uploads: Vec::new(),
+            plan_ms: Vec::new(),
+            trigger_to_count_ms: Vec::new(),
+            trigger_started: None,
+            last_odometry: None,
+        })
+    }
+
+    /// Feeds received bytes; returns the bytes to send back.
+    pub fn receive(&mut self, bytes: &[u8], now_us: u64) -> Result<Vec<Vec<u8>>, DaemonError> {
+        let mut out = Vec::new();
+        for f in decode_all(&mut self.dec, bytes) {
+            if let Some(t) = self.tlog.as_mut() {
+                t.write(now_us, &frame_bytes(&f))?;
+            }
+            let a = self.session.on_frame(&f, now_us);
+            out.extend(self.apply(a, now_us)?);
+        }
+        Ok(out)
+    }
+
+    /// Advances the daemon's timers.
+    pub fn tick(&mut self, now_us: u64) -> Result<Vec<Vec<u8>>, DaemonError> {
+        let a = self.session.on_tick(now_us);
+        self.apply(a, now_us)
+    }
+
+    fn apply(
+        &mut self,
+        a: super::session::Actions,
+        now_us: u64,
+    ) -> Result<Vec<Vec<u8>>, DaemonError> {
+        let mut send = a.send;
+        for input in a.inputs {
+            let is_plan = matches!(input, Input::Plan { .. });
+            if let Input::Odometry(s) = &input {
+                self.last_odometry = Some(s.clone());
+            }
+            let t0 = Instant::now();
+            if is_plan {
+                self.trigger_started = Some(t0);
+            }
+            let outs = self.pipeline.handle(input);
+            if is_plan {
+                self.plan_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            for o in outs {
+                match &o {
+                    Output::Decision(d) => self.decisions.push((**d).clone()),
+                    Output::Upload(u) => self.uploads.push(u.clone()),
+                    _ => {}
+                }
+                let b = self.session.on_output(&o, now_us);
+                send.extend(b.send);
+                // Inputs produced while handling an output (an upload refused at once).
+                for i in b.inputs {
+                    for o2 in self.pipeline.handle(i) {
+                        let c = self.session.on_output(&o2, now_us);
+                        send.extend(c.send);
+                    }
+                }
+            }
+        }
+        let Some((sys, comp)) = self.session.own() else {
+            return Ok(Vec::new());
+        };
+        let enc = self.enc.get_or_insert_with(|| FrameEncoder::new(sys, comp));
+        let mut out = Vec::with_capacity(send.len());
+        for m in &send {
+            if let (Some(t0), DialectMessage::Standard(MavMessage::MISSION_COUNT(_))) =
+                (self.trigger_started, m)
+            {
+                self.trigger_to_count_ms
+                    .push(t0.elapsed().as_secs_f64() * 1e3);
+                self.trigger_started = None;
+            }
+            let b = enc.encode(m).map_err(|e| DaemonError::Link {
+                endpoint: "in-process".into(),
+                message: e.to_string(),
+            })?;
+            if let Some(t) = self.tlog.as_mut() {
+                t.write(now_us, &b)?;
+            }
+            out.push(b);
+        }
+        Ok(out)
+    }
+
+    /// Flushes the tlog.
+    pub fn finish(&mut self) -> Result<(), DaemonError> {
+        if let Some(t) = self.tlog.as_mut() {
+            t.flush()?;
+        }
+        Ok(())
+    }
+}
+
+/// Runs the demo.
+pub fn run(opts: &DemoOptions) -> Result<DemoReport, DaemonError> {
+    let world = World::load(&opts.world)?;
+    let seed = opts.seed.unwrap_or(world.seed);
+    let cfg = demo_config(&world, opts.config.as_deref())?;
+    let mut daemon = DaemonSide::new(
+        &cfg,
+        opts.planner,
+        opts.smoother.clone(),
+        opts.tlog.as_deref(),
+    )?;
+    let mut ap = Autopilot::new(
+        world.clone(),
+        seed,
+        AutopilotOptions {
+            ardupilot_exact: true,
+            speedup: opts.speed.unwrap_or(0.0),
+        },
+    );
+    let mut wire = SitlWire {
+        enc: FrameEncoder::new(
+            crate::sitl::autopilot::SYSID,
+            crate::sitl::autopilot::COMPID,
+        ),
+    };
+    let mut sitl_dec = FrameDecoder::new();
+    let wall = Instant::now();
+    let mut now_us = 0u64;
+    let mut truth_xy = Vec::new();
+    let mut done_at_us: Option<u64> = None;
+    let mut last_truth: Option<TruthSample> = None;
+    loop {
+        now_us += STEP_US;
+        let now_s = now_us as f64 * 1e-6;
+        if let Some(s) = opts.speed {
+            let due = std::time::Duration::from_secs_f64(now_s / s);
+            if let Some(wait) = due.checked_sub(wall.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        let (mut outs, truths) = ap.advance_to(now_us);
+        outs.extend(ap.tick_link(now_s));
+        for t in &truths {
+            truth_xy.push([t.p_world.x, t.p_world.y]);
+        }
+        let mut to_sitl = Vec::new();
+        for (_, o) in outs
+            .iter()
+            .filter(|(d, _)| matches!(d, Dest::All | Dest::Peer(0)))
+        {
+            if let Some(b) = wire.encode(o) {
+                to_sitl.extend(daemon.receive(&b, now_us)?);
+            }
+        }
+        to_sitl.extend(daemon.tick(now_us)?);
+        while !to_sitl.is_empty() {
+            let mut replies = Vec::new();
+            for b in &to_sitl {
+                for f in decode_all(&mut sitl_dec, b) {
+                    ap.on_frame(Dest::Peer(0), &f, now_s);
+                }
+            }
+            for (_, o) in ap.take_out() {
+                if let Some(b) = wire.encode(&o) {
+                    replies.extend(daemon.receive(&b, now_us)?);
+                }
+            }
+            to_sitl = replies;
+        }
+        if daemon.session.stats().plan_complete && done_at_us.is_none() {
+            done_at_us = Some(now_us);
+        }
+        if let Some(t) = done_at_us
+            && now_us >= t + (SETTLE_AT_GOAL_S * 1e6) as u64
+        {
+            last_truth = Some(ap.sim().truth());
+            break;
+        }
+        if now_s > MAX_FLIGHT_S {
+            break;
+        }
+    }
+    daemon.finish()?;
+    let wall_s = wall.elapsed().as_secs_f64();
+    let decision = daemon
+        .decisions
+        .first()
+        .cloned()
+        .ok_or_else(|| DaemonError::Config {
+            file: opts.world.display().to_string(),
+            message: format!("the demo took no decision in {MAX_FLIGHT_S} s of flight"),
+        })?;
+    let truth = last_truth.ok_or_else(|| DaemonError::Config {
+        file: opts.world.display().to_string(),
+        message: format!("the demo did not reach the goal in {MAX_FLIGHT_S} s of flight"),
+    })?;
+    let mapper = daemon.pipeline.mapper_mut();
+    let cov: Matrix3<f64> = mapper.current_position_covariance()?;
+    let correction = mapper.correction();
+    let odom_now = daemon
+        .last_odometry
+        .as_ref()
+        .map(|s| s.p_world_m)
+        .unwrap_or_default();
+    let est = daemon.pipeline.correction().odom_to_map(&odom_now);
+    let _ = correction;
+    let e = truth.p_world - est;
+    let nees = cov
+        .try_inverse()
+        .map(|i| (e.transpose() * i * e)[(0, 0)])
+        .unwrap_or(f64::NAN);
+    let goal = Vector3::from(cfg.planning.goal_m);
+    let estimate_xy = keyframe_track(&daemon.pipeline);
+    let landmarks_xy = daemon
+        .pipeline
+        .mapper()
+        .smoother()
+        .estimate()
+        .iter()
+        .filter(|(k, _)| !k.is_pose())
+        .filter_map(|(k, _)| {
+            daemon
+                .pipeline
+                .mapper()
+                .smoother()
+                .estimate()
+                .get::<crate::estimation::Point3>(k)
+                .ok()
+        })
+        .map(|p| [p.0.x, p.0.y])
+        .collect();
+    Ok(DemoReport {
+        world: world.name.clone(),
+        planner: opts.planner,
+        seed,
+        chosen: decision.chosen.clone(),
+        candidates: decision
+            .candidates
+            .iter()
+            .map(|c| {
+                (
+                    c.name.clone(),
+                    DemoCandidate {
+                        predicted_sqrt_trace_m: c.predicted_sqrt_trace_m,
+                        reidentified_steps: c.reidentified_steps.clone(),
+                    },
+                )
+            })
+            .collect(),
+        outcome: DemoOutcome {
+            final_sqrt_trace_m: cov.trace().max(0.0).sqrt(),
+            true_goal_error_m: (truth.p_world - goal).norm(),
+            true_estimate_error_m: e.norm(),
+            nees,
+            reuploads: daemon.session.stats().reuploads,
+        },
+        timings: DemoTimings {
+            plan_ms: daemon.plan_ms.first().copied().unwrap_or(f64::NAN),
+            trigger_to_mission_count_ms: daemon
+                .trigger_to_count_ms
+                .first()
+                .copied()
+                .unwrap_or(f64::NAN),
+            wall_s,
+            speed_factor: now_us as f64 * 1e-6 / wall_s,
+        },
+        decision,
+        uploads: daemon.uploads.clone(),
+        truth_xy,
+        estimate_xy,
+        landmarks_xy,
+    })
+}
+
+fn keyframe_track(p: &Pipeline) -> Vec<[f64; 2]> {
+    let est = p.mapper().smoother().estimate();
+    (0..p.mapper().num_keyframes() as u64)
+        .filter_map(|i| {
+            est.get::<crate::estimation::UavPose>(crate::estimation::Key::pose(i))
+                .ok()
+        })
+        .map(|u| [u.p_world.x, u.p_world.y])
+        .collect()
+}
+
+/// The demo's figure: the flown path (truth), the estimate, the landmarks, the goal.
+pub fn figure(report: &DemoReport, world: &World) -> String {
+    use crate::scenario::svg::{Line, Markers, Plot, Shape};
+    let mut plot = Plot::new(
+        format!(
+            "sightline demo: {} ({:?}), chose {}",
+            report.world, report.planner, report.chosen
+        ),
+        "east (m)",
+        "north (m)",
+    );
+    plot.equal_aspect = true;
+    plot.subtitle = Some(format!(
+        "goal error {:.2} m (true), estimate error {:.2} m, final sqrt-trace {:.2} m",
+        report.outcome.true_goal_error_m,
+        report.outcome.true_estimate_error_m,
+        report.outcome.final_sqrt_trace_m
+    ));
+    plot.lines.push(Line {
+        label: Some("true path".into()),
+        points: report.truth_xy.iter().map(|p| (p[0], p[1])).collect(),
+        color: "#444444".into(),
+        width: 1.5,
+        dash: None,
+    });
+    plot.lines.push(Line {
+        label: Some("estimate (keyframes)".into()),
+        points: report.estimate_xy.iter().map(|p| (p[0], p[1])).collect(),
+        color: "#1f77b4".into(),
+        width: 1.5,
+        dash: Some("5,3".into()),
+    });
+    plot.markers.push(Markers {
+        label: Some("landmarks".into()),
+        points: world
+            .landmarks
+            .iter()
+            .map(|l| (l.p_world.x, l.p_world.y))
+            .collect(),
+        shape: Shape::Square,
+        color: "#2ca02c".into(),
+        size: 8.0,
+    });
+    plot.markers.push(Markers {
+        label: Some("goal".into()),
+        points: vec![(world.goal_world.x, world.goal_world.y)],
+        shape: Shape::Cross,
+        color: "#d62728".into(),
+        size: 10.0,
+    });
+    plot.render()
+}

@@ -1,0 +1,534 @@
+//! The map: keyframes and detections become factors, the online smoother keeps the estimate, and
+//! the map → odometry correction follows from the latest keyframe (DESIGN §7). Pure: no clock,
+//! no I/O; the caller times it and runs it off the link's task.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::DaemonError;
+use super::config::{CameraConfig, KeyframeConfig, NoiseConfig};
+use super::keyframer::{Keyframe, Keyframer, OdomPose, SampleDrop, SampleOutcome};
+use crate::estimation::factor::{Factor, NoiseModel};
+use crate::estimation::factors::{RangeAzEl, between_uav, prior, range_azimuth_elevation};
+use crate::estimation::geometry::{CameraExtrinsic, Rot3};
+use crate::estimation::smoother::{Smoother, SmootherParams, UpdateReport};
+use crate::estimation::{Key, Point3, UavPose, Values};
+use crate::mav::adapter::{Detection, DetectionFrame, OdometrySample};
+use crate::perception::LosStore;
+use crate::planning::{
+    Belief, Candidate, Layout, PlanReport, Planner, PlannerParams, SparseInformation,
+};
+
+/// At most this many detections wait for their keyframe; a burst beyond it drops the oldest.
+pub const MAX_PENDING_DETECTIONS: usize = 1024;
+
+/// Why a detection or a sample was not used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DropReason {
+    /// An odometry sample not newer than the previous one.
+    OdometryNotNewer,
+    /// An odometry sample whose estimator reports failure.
+    OdometryFailed,
+    /// A detection before the first keyframe.
+    DetectionBeforeMap,
+    /// A detection older than the oldest keyframe.
+    DetectionOlderThanMap,
+    /// A detection without a range (bearing-only detections cannot start a landmark here).
+    DetectionWithoutRange,
+    /// No odometry at the detection's time to bring it to its keyframe (outside the buffer).
+    DetectionNoOdometry,
+    /// The detection and its nearest keyframe lie in different odometry segments.
+    DetectionAcrossReset,
+    /// The detection puts the landmark at the camera centre or straight above or below it.
+    DetectionDegenerate,
+    /// More detections waited than [`MAX_PENDING_DETECTIONS`].
+    DetectionBurst,
+    /// The smoother refused the detections of a keyframe (they were dropped, the keyframe kept).
+    DetectionRejectedBySmoother,
+}
+
+/// A map → odometry correction `T_odom_map` (yaw about up, then translation).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Correction {
+    /// Rotation about up (rad).
+    pub yaw_rad: f64,
+    /// Translation (m).
+    pub t_m: Vector3<f64>,
+}
+
+impl Correction {
+    /// The identity.
+    pub fn identity() -> Self {
+        Correction {
+            yaw_rad: 0.0,
+            t_m: Vector3::zeros(),
+        }
+    }
+
+    /// The correction that maps `estimated` (map frame) onto `odometry` (odometry frame).
+    pub fn between(estimated: &UavPose, odometry: &UavPose) -> Self {
+        let yaw_rad = crate::estimation::wrap_angle(odometry.yaw_rad - estimated.yaw_rad);
+        let t_m = odometry.p_world - rz_matrix(yaw_rad) * estimated.p_world;
+        Correction { yaw_rad, t_m }
+    }
+
+    /// A map-frame point in the odometry frame.
+    pub fn map_to_odom(&self, p_map: &Vector3<f64>) -> Vector3<f64> {
+        rz_matrix(self.yaw_rad) * p_map + self.t_m
+    }
+
+    /// An odometry-frame point in the map frame.
+    pub fn odom_to_map(&self, p_odom: &Vector3<f64>) -> Vector3<f64> {
+        rz_matrix(self.yaw_rad).transpose() * (p_odom - self.t_m)
+    }
+}
+
+/// What one keyframe did to the map.
+#[derive(Clone, Debug, PartialEq)]
+pub struct KeyframeUpdate {
+    /// The keyframe's index.
+    pub index: u64,
+    /// Vehicle time (s).
+    pub time_s: f64,
+    /// Observations added with it.
+    pub observations: usize,
+    /// Landmarks it started.
+    pub new_landmarks: usize,
+    /// The smoother's report.
+    pub report: UpdateReport,
+}
+
+/// The map.
+#[derive(Debug)]
+pub struct Mapper {
+    keyframer: Keyframer,
+    smoother: Smoother,
+    noise: NoiseConfig,
+    extrinsic: CameraExtrinsic,
+    max_age_s: f64,
+    /// Odometry pose of each keyframe, by index.
+    keyframes: Vec<OdomPose>,
+    pending: Vec<Detection>,
+    /// Track id → landmark key.
+    landmarks: BTreeMap<u32, Key>,
+    preserved: LosStore,
+    drops: BTreeMap<DropReason, u64>,
+}
+
+/// Rotation about up by `yaw_rad`.
+fn rz_matrix(yaw_rad: f64) -> Matrix3<f64> {
+    let (s, c) = yaw_rad.sin_cos();
+    Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
+}
+
+fn pose_key(index: u64) -> Key {
+    Key::pose(index)
+}
+
+impl Mapper {
+    /// An empty map.
+    pub fn new(
+        keyframes: KeyframeConfig,
+        noise: NoiseConfig,
+        camera: &CameraConfig,
+        smoother: SmootherParams,
+    ) -> Self {
+        let extrinsic = CameraExtrinsic::forward_pitched_down(
+            Vector3::from(camera.t_body_cam_m),
+            camera.tilt_down_deg.to_radians(),
+        );
+        Mapper {
+            max_age_s: keyframes.detection_max_age_s,
+            keyframer: Keyframer::new(keyframes, noise.clone(), camera.stabilised),
+            smoother: Smoother::new(smoother),
+            noise,
+            extrinsic,
+            keyframes: Vec::new(),
+            pending: Vec::new(),
+            landmarks: BTreeMap::new(),
+            preserved: LosStore::new(),
+            drops: BTreeMap::new(),
+        }
+    }
+
+    fn drop_one(&mut self, r: DropReason) {
+        *self.drops.entry(r).or_insert(0) += 1;
+    }
+
+    /// Counts of everything dropped, by reason.
+    pub fn drops(&self) -> &BTreeMap<DropReason, u64> {
+        &self.drops
+    }
+
+    /// Keyframes so far.
+    pub fn num_keyframes(&self) -> usize {
+        self.keyframes.len()
+    }
+
+    /// Landmarks so far.
+    pub fn num_landmarks(&self) -> usize {
+        self.landmarks.len()
+    }
+
+    /// The smoother (estimate, factors, chi2).
+    pub fn smoother(&self) -> &Smoother {
+        &self.smoother
+    }
+
+    /// The latest keyframe's key.
+    pub fn current_pose_key(&self) -> Option<Key> {
+        self.keyframes
+            .len()
+            .checked_sub(1)
+            .map(|i| pose_key(i as u64))
+    }
+
+    /// The latest keyframe's estimate and odometry pose.
+    pub fn latest(&self) -> Option<(UavPose, OdomPose)> {
+        let i = self.keyframes.len().checked_sub(1)?;
+        let est = *self
+            .smoother
+            .estimate()
+            .get::<UavPose>(pose_key(i as u64))
+            .ok()?;
+        Some((est, self.keyframes[i]))
+    }
+
+    /// `T_odom_map` from the latest keyframe (odometry pose ⊖ estimated pose); identity before
+    /// the first keyframe.
+    pub fn correction(&self) -> Correction {
+        self.latest()
+            .map(|(est, odom)| Correction::between(&est, &odom.pose))
+            .unwrap_or_else(Correction::identity)
+    }
+
+    /// Position covariance (ENU, m²) of the latest keyframe.
+    pub fn current_position_covariance(&mut self) -> Result<Matrix3<f64>, DaemonError> {
+        let key = self.current_pose_key().ok_or(DaemonError::NoMap)?;
+        let c = self.smoother.marginal_covariance(key)?;
+        Ok(Matrix3::from_fn(|i, j| c[(i, j)]))
+    }
+
+    /// Takes one odometry sample; returns the keyframes it made, with the smoother's reports.
+    pub fn on_odometry(&mut self, s: &OdometrySample) -> Result<Vec<KeyframeUpdate>, DaemonError> {
+        let kfs = match self.keyframer.push(s) {
+            SampleOutcome::Used => return Ok(Vec::new()),
+            SampleOutcome::Dropped(SampleDrop::NotNewer) => {
+                self.drop_one(DropReason::OdometryNotNewer);
+                return Ok(Vec::new());
+            }
+            SampleOutcome::Dropped(SampleDrop::EstimatorFailed) => {
+                self.drop_one(DropReason::OdometryFailed);
+                return Ok(Vec::new());
+            }
+            SampleOutcome::Keyframes(k) => k,
+        };
+        let mut out = Vec::with_capacity(kfs.len());
+        for kf in kfs {
+            out.push(self.add_keyframe(kf)?);
+        }
+        Ok(out)
+    }
+
+    /// Takes one detection: attached now if its keyframe exists, else when the next keyframe
+    /// comes. Returns the update when it was attached at once.
+    pub fn on_detection(&mut self, d: Detection) -> Result<Option<KeyframeUpdate>, DaemonError> {
+        if d.range_m.is_none() {
+            self.drop_one(DropReason::DetectionWithoutRange);
+            return Ok(None);
+        }
+        let Some(first) = self.keyframes.first() else {
+            self.drop_one(DropReason::DetectionBeforeMap);
+            return Ok(None);
+        };
+        if d.time_s < first.time_s {
+            self.drop_one(DropReason::DetectionOlderThanMap);
+            return Ok(None);
+        }
+        let last = self.keyframes[self.keyframes.len() - 1];
+        if d.time_s > last.time_s {
+            if self.pending.len() >= MAX_PENDING_DETECTIONS {
+                self.pending.remove(0);
+                self.drop_one(DropReason::DetectionBurst);
+            }
+            self.pending.push(d);
+            return Ok(None);
+        }
+        // A late detection: its keyframe is already in the map.
+        let mut values = Values::new();
+        let mut factors: Vec<Box<dyn Factor>> = Vec::new();
+        let mut pairs = Vec::new();
+        self.attach(&d, &mut factors, &mut values, &mut pairs);
+        if factors.is_empty() {
+            return Ok(None);
+        }
+        let n = factors.len();
+        let new_landmarks = values.len();
+        match self.smoother.update(factors, values) {
+            Ok(report) => {
+                self.commit(&pairs);
+                Ok(Some(KeyframeUpdate {
+                    index: (self.keyframes.len() - 1) as u64,
+                    time_s: d.time_s,
+                    observations: n,
+                    new_landmarks,
+                    report,
+                }))
+            }
+            Err(_) => {
+                self.drop_one(DropReason::DetectionRejectedBySmoother);
+                Ok(None)
+            }
+        }
+    }
+
+    fn noise_for(&self, d: &Detection) -> Result<NoiseModel, DaemonError> {
+        if let Some(c) = d.covariance
+            && c.diagonal().iter().all(|v| v.is_finite() && *v > 0.0)
+            && let Ok(n) =
+                NoiseModel::from_covariance(nalgebra::DMatrix::from_fn(3, 3, |i, j| c[(i, j)]))
+        {
+            return Ok(n);
+        }
+        Ok(NoiseModel::diagonal(&[
+            self.noise.range_sigma_m,
+            self.noise.azimuth_sigma_deg.to_radians(),
+            self.noise.elevation_sigma_deg.to_radians(),
+        ])?)
+    }
+
+    /// The keyframe nearest in time to `t`.
+    fn nearest_keyframe(&self, t: f64) -> usize {
+        let i = self.keyframes.partition_point(|k| k.time_s < t);
+        if i == 0 {
+            return 0;
+        }
+        if i >= self.keyframes.len() {
+            return self.keyframes.len() - 1;
+        }
+        if (self.keyframes[i].time_s - t) < (t - self.keyframes[i - 1].time_s) {
+            i
+        } else {
+            i - 1
+        }
+    }
+
+    fn pose_value(&self, key: Key, values: &Values) -> Option<UavPose> {
+        values
+            .get::<UavPose>(key)
+            .or_else(|_| self.smoother.estimate().get::<UavPose>(key))
+            .ok()
+            .copied()
+    }
+
+    /// Turns `d` into an observation factor on its nearest keyframe (motion-compensated with the
+    /// odometry between the detection's time and the keyframe's), plus the landmark's initial
+    /// value when its track is new.
+    fn attach(
+        &mut self,
+        d: &Detection,
+        factors: &mut Vec<Box<dyn Factor>>,
+        values: &mut Values,
+        pairs: &mut Vec<(Key, u32)>,
+    ) {
+        let ki = self.nearest_keyframe(d.time_s);
+        let kf = self.keyframes[ki];
+        let at_det = if (kf.time_s - d.time_s).abs() < 1e-9 {
+            Some(kf)
+        } else {
+            self.keyframer.pose_at(d.time_s)
+        };
+        let Some(at_det) = at_det else {
+            self.drop_one(DropReason::DetectionNoOdometry);
+            return;
+        };
+        if at_det.segment != kf.segment {
+            self.drop_one(DropReason::DetectionAcrossReset);
+            return;
+        }
+        let extrinsic = match d.frame {
+            DetectionFrame::Camera => self.extrinsic,
+            DetectionFrame::Body => CameraExtrinsic::identity(),
+        };
+        let range = d.range_m.unwrap_or(0.0);
+        let (ce, se) = (d.elevation_rad.cos(), d.elevation_rad.sin());
+        let p_cam = Vector3::new(ce * d.azimuth_rad.cos(), ce * d.azimuth_rad.sin(), se) * range;
+        let p_body = extrinsic.r_body_cam * p_cam + extrinsic.t_body_cam;
+        let r_det: Rot3 = at_det.pose.r_world_body();
+        let p_odom = r_det * p_body + at_det.pose.p_world;
+        let p_cam_kf = extrinsic.to_camera(&kf.pose.r_world_body(), &kf.pose.p_world, &p_odom);
+        let Some(z) = RangeAzEl::of_point(&p_cam_kf) else {
+            self.drop_one(DropReason::DetectionDegenerate);
+            return;
+        };
+        let Ok(noise) = self.noise_for(d) else {
+            self.drop_one(DropReason::DetectionDegenerate);
+            return;
+        };
+        let pose = pose_key(ki as u64);
+        let (landmark, is_new) = match self.landmarks.get(&d.track_id) {
+            Some(k) => (*k, false),
+            None => (Key::landmark(u64::from(d.track_id)), true),
+        };
+        if is_new && !values.contains(landmark) {
+            let Some(est) = self.pose_value(pose, values) else {
+                self.drop_one(DropReason::DetectionNoOdometry);
+                return;
+            };
+            // The measurement in the keyframe's camera, through its estimated pose.
+            let p_body_kf = extrinsic.r_body_cam * p_cam_kf + extrinsic.t_body_cam;
+            values.insert(
+                landmark,
+                Point3(est.p_world + est.r_world_body() * p_body_kf),
+            );
+        }
+        match range_azimuth_elevation(pose, landmark, z, extrinsic, noise) {
+            Ok(f) => {
+                factors.push(Box::new(f));
+                pairs.push((pose, d.track_id));
+            }
+            Err(_) => self.drop_one(DropReason::DetectionDegenerate),
+        }
+    }
+
+    fn commit(&mut self, pairs: &[(Key, u32)]) {
+        for &(pose, track) in pairs {
+            let landmark = *self
+                .landmarks
+                .entry(track)
+                .or_insert(Key::landmark(u64::from(track)));
+            self.preserved.add(pose, landmark);
+        }
+    }
+
+    fn add_keyframe(&mut self, kf: Keyframe) -> Result<KeyframeUpdate, DaemonError> {
+        let key = pose_key(kf.index);
+        let init = match kf.link {
+            None => kf.odom.pose,
+            Some(link) => {
+                let prev = *self
+                    .smoother
+                    .estimate()
+                    .get::<UavPose>(pose_key(link.from))?;
+                let mut init = prev.compose(&link.delta);
+                init.roll_rad = kf.odom.pose.roll_rad;
+                init.pitch_rad = kf.odom.pose.pitch_rad;
+                init
+            }
+        };
+        let mut values = Values::new();
+        values.insert(key, init);
+        let base = self.keyframe_factors(&kf)?;
+        self.keyframes.push(kf.odom);
+        // Detections up to this keyframe's time go to their nearest keyframe.
+        let (ready, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.pending)
+            .into_iter()
+            .partition(|d| d.time_s <= kf.odom.time_s);
+        self.pending = later;
+        let pose_only = values.clone();
+        let mut factors = base;
+        let mut pairs = Vec::new();
+        for d in &ready {
+            if d.time_s < kf.odom.time_s - self.max_age_s {
+                self.drop_one(DropReason::DetectionNoOdometry);
+                continue;
+            }
+            self.attach(d, &mut factors, &mut values, &mut pairs);
+        }
+        let observations = factors.len() - 1;
+        let new_landmarks = values.len() - 1;
+        // Factors are boxed trait objects without Clone: on a refusal rebuild the keyframe's
+        // own factor and retry without the detections.
+        match self.smoother.update(factors, values) {
+            Ok(report) => {
+                self.commit(&pairs);
+                Ok(KeyframeUpdate {
+                    index: kf.index,
+                    time_s: kf.odom.time_s,
+                    observations,
+                    new_landmarks,
+                    report,
+                })
+            }
+            Err(_) if observations > 0 => {
+                for _ in 0..observations {
+                    self.drop_one(DropReason::DetectionRejectedBySmoother);
+                }
+                let factors = self.keyframe_factors(&kf)?;
+                let report = self.smoother.update(factors, pose_only).inspect_err(|_| {
+                    self.keyframes.pop();
+                })?;
+                Ok(KeyframeUpdate {
+                    index: kf.index,
+                    time_s: kf.odom.time_s,
+                    observations: 0,
+                    new_landmarks: 0,
+                    report,
+                })
+            }
+            Err(e) => {
+                self.keyframes.pop();
+                Err(e.into())
+            }
+        }
+    }
+
+    fn keyframe_factors(&self, kf: &Keyframe) -> Result<Vec<Box<dyn Factor>>, DaemonError> {
+        let key = pose_key(kf.index);
+        Ok(match kf.link {
+            None => {
+                let n = &self.noise;
+                let noise = NoiseModel::diagonal(&[
+                    n.prior_sigma_m,
+                    n.prior_sigma_m,
+                    n.prior_sigma_m,
+                    n.prior_sigma_yaw_deg.to_radians(),
+                ])?;
+                vec![Box::new(prior(key, kf.odom.pose, noise)?)]
+            }
+            Some(link) => {
+                let noise = NoiseModel::diagonal(&link.sigmas)?;
+                vec![Box::new(between_uav(
+                    pose_key(link.from),
+                    key,
+                    link.delta,
+                    noise,
+                )?)]
+            }
+        })
+    }
+
+    /// One settle (the batch optimum), then the planner over `candidates` from the latest
+    /// keyframe towards `goal_map`.
+    pub fn plan(
+        &mut self,
+        candidates: &[Candidate],
+        goal_map: Vector3<f64>,
+        params: &PlannerParams,
+    ) -> Result<(UpdateReport, PlanReport), DaemonError> {
+        let current = self.current_pose_key().ok_or(DaemonError::NoMap)?;
+        if self.landmarks.is_empty() {
+            return Err(DaemonError::NoMap);
+        }
+        let settle = self.smoother.settle()?;
+        let values = self.smoother.estimate();
+        let dims: Vec<(Key, usize)> = values.iter().map(|(k, v)| (k, v.dim())).collect();
+        let linear = self
+            .smoother
+            .factors()
+            .iter()
+            .map(|f| f.linearize(values))
+            .collect::<Result<Vec<_>, _>>()?;
+        let info = SparseInformation::from_linear_factors(Layout::new(&dims), &linear)?;
+        let belief = Belief {
+            estimate: values,
+            current_pose: current,
+            preserved: &self.preserved,
+            marginals: &info,
+        };
+        let report = Planner::plan(&belief, candidates, goal_map, params)?;
+        Ok((settle, report))
+    }
+}
