@@ -265,7 +265,7 @@ impl DaemonSide {
         for input in a.inputs {
             let is_plan = matches!(input, Input::Plan { .. });
             if let Input::Odometry(s) = &input {
-                self.last_odometry = Some(s.clone());
+                self.last_odometry = Some((**s).clone());
             }
             let t0 = Instant::now();
             if is_plan {

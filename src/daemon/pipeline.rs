@@ -29,7 +29,7 @@ pub enum Trigger {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Input {
     /// An odometry sample.
-    Odometry(OdometrySample),
+    Odometry(Box<OdometrySample>),
     /// A landmark detection.
     Detection(Detection),
     /// Plan now (`request` identifies the answer).

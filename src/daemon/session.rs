@@ -372,7 +372,7 @@ impl Session {
         }
         match msg {
             MavMessage::ODOMETRY(o) if !self.fallback => match odometry_from_mavlink(o) {
-                Ok(s) => a.inputs.push(Input::Odometry(s)),
+                Ok(s) => a.inputs.push(Input::Odometry(Box::new(s))),
                 Err(e) => self.bad_value("ODOMETRY", now_us, e.to_string()),
             },
             MavMessage::ATTITUDE(att) if self.fallback => {
@@ -393,7 +393,7 @@ impl Session {
                             -pitch,
                             std::f64::consts::FRAC_PI_2 - yaw,
                         );
-                        a.inputs.push(Input::Odometry(OdometrySample {
+                        a.inputs.push(Input::Odometry(Box::new(OdometrySample {
                             time_s: f64::from(lp.time_boot_ms) * 1e-3,
                             p_world_m: Vector3::new(p[1], p[0], -p[2]),
                             r_world_body,
@@ -402,7 +402,7 @@ impl Session {
                             pose_covariance: None,
                             reset_counter: 0,
                             quality: OdometryQuality::Unknown,
-                        }));
+                        })));
                     }
                     Some(_) => self.bad_value(
                         "LOCAL_POSITION_NED",
@@ -456,12 +456,11 @@ impl Session {
                     });
                 }
             }
-            MavMessage::MISSION_ITEM_REACHED(r) => {
-                if self.last_item().is_some_and(|last| r.seq >= last) {
-                    self.on_mission_end(now_us, &mut a);
-                }
+            MavMessage::MISSION_ITEM_REACHED(r)
+                if self.last_item().is_some_and(|last| r.seq >= last) =>
+            {
+                self.on_mission_end(now_us, &mut a);
             }
-            MavMessage::STATUSTEXT(_) => {}
             _ => {}
         }
         // ArduPilot requests items with the deprecated MISSION_REQUEST (#40).
@@ -980,12 +979,14 @@ impl Session {
             self.stats.upload_resends += u64::from(up.uploader.resends() - before);
             self.finish_upload(now_us, &mut a);
         }
-        if self.autostart == Autostart::Waiting && self.origin.is_some() && self.upload.is_none() {
-            if let Some(items) = self.survey.clone() {
-                tracing::info!(items = items.len(), "uploading the survey");
-                self.autostart = Autostart::Uploading;
-                self.start_upload(items, MissionKind::Survey, 0, now_us, &mut a);
-            }
+        if self.autostart == Autostart::Waiting
+            && self.origin.is_some()
+            && self.upload.is_none()
+            && let Some(items) = self.survey.clone()
+        {
+            tracing::info!(items = items.len(), "uploading the survey");
+            self.autostart = Autostart::Uploading;
+            self.start_upload(items, MissionKind::Survey, 0, now_us, &mut a);
         }
         if self.cfg.triggers.period_s > 0.0 && now_us >= self.next_period_us {
             self.next_period_us = now_us + (self.cfg.triggers.period_s * 1e6) as u64;
