@@ -292,9 +292,14 @@ impl DaemonSide {
                 }
             }
         }
-        let Some((sys, comp)) = self.session.own() else {
-            return Ok(Vec::new());
-        };
+        let (sys, comp) = self.session.own();
+        if self
+            .enc
+            .as_ref()
+            .is_some_and(|e| (e.sysid(), e.compid()) != (sys, comp))
+        {
+            self.enc = None;
+        }
         let enc = self.enc.get_or_insert_with(|| FrameEncoder::new(sys, comp));
         let mut out = Vec::with_capacity(send.len());
         for m in &send {
@@ -326,88 +331,164 @@ impl DaemonSide {
     }
 }
 
+/// What a fault hook may do with a message from the SITL to the daemon.
+pub type Hook<'a> = dyn FnMut(&mut Out, u64) -> bool + 'a;
+
+/// The SITL and the daemon wired in one process: real frames both ways on a virtual clock.
+pub struct Flight {
+    /// The simulated vehicle.
+    pub ap: Autopilot,
+    /// The daemon.
+    pub daemon: DaemonSide,
+    wire: SitlWire,
+    sitl_dec: FrameDecoder,
+    /// Virtual time (µs).
+    pub now_us: u64,
+    /// Ground truth (world ENU) at the SIM_STATE rate.
+    pub truth_xy: Vec<[f64; 2]>,
+}
+
+impl Flight {
+    /// A flight of `world` with seed `seed` and the daemon configured by `cfg`.
+    pub fn new(
+        world: &World,
+        seed: u64,
+        cfg: &DaemonConfig,
+        mode: IdentificationMode,
+        smoother: SmootherParams,
+        tlog: Option<&Path>,
+    ) -> Result<Self, DaemonError> {
+        Ok(Flight {
+            ap: Autopilot::new(
+                world.clone(),
+                seed,
+                AutopilotOptions {
+                    ardupilot_exact: true,
+                    speedup: 0.0,
+                },
+            ),
+            daemon: DaemonSide::new(cfg, mode, smoother, tlog)?,
+            wire: SitlWire {
+                enc: FrameEncoder::new(
+                    crate::sitl::autopilot::SYSID,
+                    crate::sitl::autopilot::COMPID,
+                ),
+            },
+            sitl_dec: FrameDecoder::new(),
+            now_us: 0,
+            truth_xy: Vec::new(),
+        })
+    }
+
+    /// Frames `msg` from `sender` to the daemon (a ground station, a fault), returning what the
+    /// daemon sends to the vehicle in answer.
+    pub fn inject(&mut self, msg: &DialectMessage, sender: (u8, u8)) -> Result<(), DaemonError> {
+        let mut enc = FrameEncoder::new(sender.0, sender.1);
+        let b = enc.encode(msg).map_err(|e| DaemonError::Link {
+            endpoint: "in-process".into(),
+            message: e.to_string(),
+        })?;
+        let to_sitl = self.daemon.receive(&b, self.now_us)?;
+        self.deliver(to_sitl, &mut |_, _| true)
+    }
+
+    fn deliver(
+        &mut self,
+        mut to_sitl: Vec<Vec<u8>>,
+        hook: &mut Hook<'_>,
+    ) -> Result<(), DaemonError> {
+        let now_s = self.now_us as f64 * 1e-6;
+        while !to_sitl.is_empty() {
+            let mut replies = Vec::new();
+            for b in &to_sitl {
+                for f in decode_all(&mut self.sitl_dec, b) {
+                    self.ap.on_frame(Dest::Peer(0), &f, now_s);
+                }
+            }
+            for (_, mut o) in self.ap.take_out() {
+                if hook(&mut o, self.now_us)
+                    && let Some(b) = self.wire.encode(&o)
+                {
+                    replies.extend(self.daemon.receive(&b, self.now_us)?);
+                }
+            }
+            to_sitl = replies;
+        }
+        Ok(())
+    }
+
+    /// Advances one step of the virtual clock; `hook` sees (and may change or drop, by
+    /// returning false) every message from the SITL to the daemon.
+    pub fn step(&mut self, hook: &mut Hook<'_>) -> Result<(), DaemonError> {
+        self.now_us += STEP_US;
+        let now_s = self.now_us as f64 * 1e-6;
+        let (mut outs, truths) = self.ap.advance_to(self.now_us);
+        outs.extend(self.ap.tick_link(now_s));
+        for t in &truths {
+            self.truth_xy.push([t.p_world.x, t.p_world.y]);
+        }
+        let mut to_sitl = Vec::new();
+        for (d, mut o) in outs {
+            if matches!(d, Dest::All | Dest::Peer(0))
+                && hook(&mut o, self.now_us)
+                && let Some(b) = self.wire.encode(&o)
+            {
+                to_sitl.extend(self.daemon.receive(&b, self.now_us)?);
+            }
+        }
+        to_sitl.extend(self.daemon.tick(self.now_us)?);
+        self.deliver(to_sitl, hook)
+    }
+
+    /// Steps until the plan has been flown to its last item and the vehicle has hovered there
+    /// for a few seconds, or `max_s` of virtual time passed; returns the truth then.
+    pub fn fly_to_goal(
+        &mut self,
+        max_s: f64,
+        pace: Option<f64>,
+        hook: &mut Hook<'_>,
+    ) -> Result<Option<TruthSample>, DaemonError> {
+        let wall = Instant::now();
+        let mut done_at_us: Option<u64> = None;
+        while (self.now_us as f64) * 1e-6 < max_s {
+            if let Some(s) = pace {
+                let due = std::time::Duration::from_secs_f64(self.now_us as f64 * 1e-6 / s);
+                if let Some(wait) = due.checked_sub(wall.elapsed()) {
+                    std::thread::sleep(wait);
+                }
+            }
+            self.step(hook)?;
+            if self.daemon.session.stats().plan_complete && done_at_us.is_none() {
+                done_at_us = Some(self.now_us);
+            }
+            if let Some(t) = done_at_us
+                && self.now_us >= t + (SETTLE_AT_GOAL_S * 1e6) as u64
+            {
+                return Ok(Some(self.ap.sim().truth()));
+            }
+        }
+        Ok(None)
+    }
+}
+
 /// Runs the demo.
 pub fn run(opts: &DemoOptions) -> Result<DemoReport, DaemonError> {
     let world = World::load(&opts.world)?;
     let seed = opts.seed.unwrap_or(world.seed);
     let cfg = demo_config(&world, opts.config.as_deref())?;
-    let mut daemon = DaemonSide::new(
+    let mut flight = Flight::new(
+        &world,
+        seed,
         &cfg,
         opts.planner,
         opts.smoother.clone(),
         opts.tlog.as_deref(),
     )?;
-    let mut ap = Autopilot::new(
-        world.clone(),
-        seed,
-        AutopilotOptions {
-            ardupilot_exact: true,
-            speedup: opts.speed.unwrap_or(0.0),
-        },
-    );
-    let mut wire = SitlWire {
-        enc: FrameEncoder::new(
-            crate::sitl::autopilot::SYSID,
-            crate::sitl::autopilot::COMPID,
-        ),
-    };
-    let mut sitl_dec = FrameDecoder::new();
     let wall = Instant::now();
-    let mut now_us = 0u64;
-    let mut truth_xy = Vec::new();
-    let mut done_at_us: Option<u64> = None;
-    let mut last_truth: Option<TruthSample> = None;
-    loop {
-        now_us += STEP_US;
-        let now_s = now_us as f64 * 1e-6;
-        if let Some(s) = opts.speed {
-            let due = std::time::Duration::from_secs_f64(now_s / s);
-            if let Some(wait) = due.checked_sub(wall.elapsed()) {
-                std::thread::sleep(wait);
-            }
-        }
-        let (mut outs, truths) = ap.advance_to(now_us);
-        outs.extend(ap.tick_link(now_s));
-        for t in &truths {
-            truth_xy.push([t.p_world.x, t.p_world.y]);
-        }
-        let mut to_sitl = Vec::new();
-        for (_, o) in outs
-            .iter()
-            .filter(|(d, _)| matches!(d, Dest::All | Dest::Peer(0)))
-        {
-            if let Some(b) = wire.encode(o) {
-                to_sitl.extend(daemon.receive(&b, now_us)?);
-            }
-        }
-        to_sitl.extend(daemon.tick(now_us)?);
-        while !to_sitl.is_empty() {
-            let mut replies = Vec::new();
-            for b in &to_sitl {
-                for f in decode_all(&mut sitl_dec, b) {
-                    ap.on_frame(Dest::Peer(0), &f, now_s);
-                }
-            }
-            for (_, o) in ap.take_out() {
-                if let Some(b) = wire.encode(&o) {
-                    replies.extend(daemon.receive(&b, now_us)?);
-                }
-            }
-            to_sitl = replies;
-        }
-        if daemon.session.stats().plan_complete && done_at_us.is_none() {
-            done_at_us = Some(now_us);
-        }
-        if let Some(t) = done_at_us
-            && now_us >= t + (SETTLE_AT_GOAL_S * 1e6) as u64
-        {
-            last_truth = Some(ap.sim().truth());
-            break;
-        }
-        if now_s > MAX_FLIGHT_S {
-            break;
-        }
-    }
+    let last_truth = flight.fly_to_goal(MAX_FLIGHT_S, opts.speed, &mut |_, _| true)?;
+    let now_us = flight.now_us;
+    let truth_xy = std::mem::take(&mut flight.truth_xy);
+    let mut daemon = flight.daemon;
     daemon.finish()?;
     let wall_s = wall.elapsed().as_secs_f64();
     let decision = daemon

@@ -68,9 +68,7 @@ pub fn run(
     for r in &records {
         let now = r.time_us.saturating_sub(t0);
         // Our own frames are in the log too; only what the vehicle sent is input.
-        let ours = session.own().is_some_and(|own| r.frame.sender() == own)
-            || (r.frame.header.compid == cfg.link.compid && session.own().is_none());
-        if ours {
+        if r.frame.sender() == session.own() {
             continue;
         }
         if last_tick != Some(now) {

@@ -274,11 +274,16 @@ pub async fn run(opts: RunOptions, shutdown: CancellationToken) -> Result<RunSum
                 return Err(link_err("pipeline thread", "stopped"));
             }
         }
-        if let Some((sys, comp)) = session.own() {
-            let e = enc.get_or_insert_with(|| FrameEncoder::new(sys, comp));
-            for m in &actions.send {
-                send_one(&mut conn, e, m, &mut tlog, &mut summary).await?;
-            }
+        let (sys, comp) = session.own();
+        if enc
+            .as_ref()
+            .is_some_and(|e| (e.sysid(), e.compid()) != (sys, comp))
+        {
+            enc = None;
+        }
+        let e = enc.get_or_insert_with(|| FrameEncoder::new(sys, comp));
+        for m in &actions.send {
+            send_one(&mut conn, e, m, &mut tlog, &mut summary).await?;
         }
     }
     drop(in_tx);

@@ -213,9 +213,15 @@ impl Session {
         }
     }
 
-    /// Our (sysid, compid) once the autopilot has been heard; nothing is sent before.
-    pub fn own(&self) -> Option<(u8, u8)> {
-        self.sysid.map(|s| (s, self.cfg.link.compid))
+    /// Our (sysid, compid): the autopilot's sysid once heard (before that the configured
+    /// target system, or 1, so that our heartbeat opens a UDP or TCP link to a vehicle that
+    /// waits for its peer to speak first, as ArduPilot's and our SITL's udpin ports do).
+    pub fn own(&self) -> (u8, u8) {
+        let sys = self.sysid.unwrap_or(match self.cfg.link.target_system {
+            0 => 1,
+            s => s,
+        });
+        (sys, self.cfg.link.compid)
     }
 
     /// Whether the autopilot's heartbeat is current.
@@ -551,9 +557,7 @@ impl Session {
     }
 
     fn on_command(&mut self, sys: u8, comp: u8, c: &COMMAND_LONG_DATA, a: &mut Actions) {
-        let Some((own_sys, own_comp)) = self.own() else {
-            return;
-        };
+        let (own_sys, own_comp) = self.own();
         if c.target_system != own_sys || c.target_component != own_comp {
             return;
         }
@@ -917,9 +921,6 @@ impl Session {
     /// autostart, the periodic trigger.
     pub fn on_tick(&mut self, now_us: u64) -> Actions {
         let mut a = Actions::default();
-        if self.sysid.is_none() {
-            return a;
-        }
         if now_us >= self.next_heartbeat_us {
             a.send.push(self.heartbeat());
             let period = (1e6 / self.cfg.link.heartbeat_hz) as u64;
@@ -929,6 +930,9 @@ impl Session {
                 } else {
                     self.next_heartbeat_us + period
                 };
+        }
+        if self.sysid.is_none() {
+            return a;
         }
         let timeout_us = (self.cfg.link.heartbeat_timeout_s * 1e6) as u64;
         if self.link_up
