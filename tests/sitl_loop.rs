@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use sightline::mav::adapter::{GeodeticOrigin, set_gps_global_origin_message};
 use sightline::mav::dialect::{
     COMMAND_LONG_DATA, DialectMessage, MISSION_ITEM_INT_DATA, MavCmd, MavMessage, MavMissionType,
     MavResult,
@@ -135,6 +136,39 @@ fn mission_upload_and_auto_flight_through_frames() {
         }
     }
     assert_eq!(up.result(), Some(&UploadResult::Success));
+    // GPS-denied world: without an origin, MISSION_START is refused with a STATUSTEXT.
+    gcs.send(
+        &mut ap,
+        &command(MavCmd::MAV_CMD_DO_SET_MODE, 1.0, 4.0, 0.0),
+        0.0,
+    );
+    gcs.send(
+        &mut ap,
+        &command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 0.0),
+        0.0,
+    );
+    gcs.send(
+        &mut ap,
+        &command(MavCmd::MAV_CMD_MISSION_START, 0.0, 0.0, 0.0),
+        0.0,
+    );
+    let out = ap.take_out();
+    assert_eq!(
+        acks(&out, MavCmd::MAV_CMD_MISSION_START),
+        vec![MavResult::MAV_RESULT_FAILED]
+    );
+    assert!(std_msgs(&out).iter().any(|m| matches!(m,
+        MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("need position estimate"))));
+    assert!(!ap.origin_known());
+    let o = w.origin;
+    let origin = GeodeticOrigin::new(o.lat_deg, o.lon_deg, o.alt_m).unwrap();
+    gcs.send(&mut ap, &set_gps_global_origin_message(&origin, 1, 0), 0.0);
+    let out = ap.take_out();
+    assert!(
+        std_msgs(&out)
+            .iter()
+            .any(|m| matches!(m, MavMessage::GPS_GLOBAL_ORIGIN(_)))
+    );
     // Arm in GUIDED and start: the mission flies to touchdown.
     gcs.send(
         &mut ap,

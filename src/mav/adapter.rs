@@ -2,7 +2,8 @@
 //!
 //! Frames: the core's world frame is ENU and its body and camera frames are FLU (HELPERS.md).
 //! MAVLink speaks NED/FRD. ODOMETRY in `LOCAL_FRD` (ArduPilot) or `LOCAL_NED` (PX4) is taken as a
-//! north-aligned local NED frame — the SITL defines its LOCAL_FRD so, and aligning a real VIO's
+//! north-aligned local NED frame — the SITL sends LOCAL_NED (its numbers are north-aligned), and
+//! aligning a real VIO's
 //! heading is the flight controller's job — and converted with `p_enu = (y, x, −z)`; the body
 //! frame `BODY_FRD` becomes FLU with `(x, −y, −z)`. LANDMARK_OBSERVATION's camera frame is
 //! FRD-style on the wire (azimuth positive right) and FLU here (azimuth positive left).
@@ -284,8 +285,10 @@ fn block_diag(t: &Matrix3<f64>) -> Matrix6<f64> {
     j
 }
 
-/// Encodes an [`OdometrySample`] as ODOMETRY the way ArduPilot wants it (LOCAL_FRD/BODY_FRD,
-/// estimator VIO); velocity covariance unknown. For the SITL.
+/// Encodes an [`OdometrySample`] as ODOMETRY labelled with the frame its numbers are in:
+/// LOCAL_NED (north-aligned, as the SITL's estimate is) with BODY_FRD, estimator VIO; velocity
+/// covariance unknown. For the SITL. (A real VIO feeding ArduPilot labels it LOCAL_FRD;
+/// [`odometry_from_mavlink`] reads both.)
 pub fn odometry_to_mavlink(s: &OdometrySample) -> Result<DialectMessage, AdapterError> {
     let time_s = in_range("OdometrySample.time_s", s.time_s, 0.0, 1.8e13)?;
     let p_ned = t_enu_ned() * s.p_world_m;
@@ -326,7 +329,7 @@ pub fn odometry_to_mavlink(s: &OdometrySample) -> Result<DialectMessage, Adapter
         yawspeed: w_frd.z as f32,
         pose_covariance: to_upper_triangle::<6, 21>(&cov_ned),
         velocity_covariance: vel_cov,
-        frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+        frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
         child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
         reset_counter: s.reset_counter,
         estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VIO,

@@ -134,9 +134,13 @@ fn odometry_round_trips_through_the_encoder() {
         };
         assert_eq!(
             (o.frame_id, o.child_frame_id),
-            (MavFrame::MAV_FRAME_LOCAL_FRD, MavFrame::MAV_FRAME_BODY_FRD)
+            (MavFrame::MAV_FRAME_LOCAL_NED, MavFrame::MAV_FRAME_BODY_FRD)
         );
         let back = odometry_from_mavlink(o).unwrap();
+        // The same numbers labelled LOCAL_FRD (ArduPilot's label) read the same.
+        let mut frd = o.clone();
+        frd.frame_id = MavFrame::MAV_FRAME_LOCAL_FRD;
+        assert_eq!(odometry_from_mavlink(&frd).unwrap(), back);
         assert_relative_eq!(back.time_s, s.time_s, epsilon = 1e-6);
         assert_relative_eq!(back.p_world_m, s.p_world_m, epsilon = 1e-4);
         assert_relative_eq!(

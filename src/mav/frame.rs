@@ -79,6 +79,28 @@ pub struct RawCommand {
     pub target_component: u8,
 }
 
+/// The fields of a MISSION_ITEM or MISSION_ITEM_INT read straight from the payload, so a vehicle
+/// can refuse an item whose command or frame the dialect does not know (it does not decode).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RawMissionItem {
+    /// Sequence number.
+    pub seq: u16,
+    /// The MAV_CMD id.
+    pub command: u16,
+    /// Addressed system.
+    pub target_system: u8,
+    /// Addressed component.
+    pub target_component: u8,
+    /// MAV_FRAME number.
+    pub frame: u8,
+    /// MAV_MISSION_TYPE number (0 when the extension is absent).
+    pub mission_type: u8,
+}
+
+/// Message id of MISSION_ITEM.
+const MISSION_ITEM_ID: u32 = 39;
+/// Message id of MISSION_ITEM_INT.
+const MISSION_ITEM_INT_ID: u32 = 73;
 /// Message id of COMMAND_INT.
 const COMMAND_INT_ID: u32 = 75;
 /// Message id of COMMAND_LONG.
@@ -88,6 +110,24 @@ impl Frame {
     /// System and component id of the sender.
     pub fn sender(&self) -> (u8, u8) {
         (self.header.sysid, self.header.compid)
+    }
+
+    /// The fields of a MISSION_ITEM / MISSION_ITEM_INT frame, decoded or not. Both hold seq at
+    /// payload offset 28, then command, target system and component, frame, and (after current
+    /// and autocontinue) mission_type at 37.
+    pub fn raw_mission_item(&self) -> Option<RawMissionItem> {
+        if !matches!(self.header.msg_id, MISSION_ITEM_ID | MISSION_ITEM_INT_ID) {
+            return None;
+        }
+        let byte = |i: usize| self.payload.get(i).copied().unwrap_or(0);
+        Some(RawMissionItem {
+            seq: u16::from_le_bytes([byte(28), byte(29)]),
+            command: u16::from_le_bytes([byte(30), byte(31)]),
+            target_system: byte(32),
+            target_component: byte(33),
+            frame: byte(34),
+            mission_type: byte(37),
+        })
     }
 
     /// The command id and target of a COMMAND_LONG / COMMAND_INT frame, decoded or not.
@@ -543,6 +583,118 @@ impl FrameDecoder {
             len,
         }
     }
+}
+
+impl Frame {
+    /// The frame as it came on the wire (header, payload, checksum and any signature), for
+    /// forwarding it unchanged to another link.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let h = &self.header;
+        let n = self.payload.len();
+        let mut out = Vec::with_capacity(12 + n + SIGNATURE_LEN);
+        match h.version {
+            MavlinkVersion::V1 => {
+                out.extend_from_slice(&[STX_V1, n as u8, h.seq, h.sysid, h.compid, h.msg_id as u8]);
+            }
+            MavlinkVersion::V2 => {
+                let id = h.msg_id.to_le_bytes();
+                out.extend_from_slice(&[
+                    STX_V2,
+                    n as u8,
+                    h.incompat_flags,
+                    h.compat_flags,
+                    h.seq,
+                    h.sysid,
+                    h.compid,
+                    id[0],
+                    id[1],
+                    id[2],
+                ]);
+            }
+        }
+        out.extend_from_slice(&self.payload);
+        let crc = crc_x25(&out[1..], dialect::crc_extra(h.msg_id).unwrap_or(0));
+        out.extend_from_slice(&crc.to_le_bytes());
+        if let Some(s) = &self.signature {
+            out.extend_from_slice(s);
+        }
+        out
+    }
+}
+
+/// MAVLink 2 message signing (the MAVLink signing spec: SHA-256 over key, frame and a 48-bit
+/// timestamp in 10 µs since 2015, truncated to 48 bits; replay protection per (link id, sysid,
+/// compid) stream), done by mavlink-core's `SigningData` on frames of ours copied into its raw
+/// frame type. Frames without a valid signature — unsigned, MAVLink 1, wrong key, replayed — are
+/// refused.
+pub struct Signer {
+    data: mavlink_core::SigningData,
+}
+
+impl std::fmt::Debug for Signer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Signer { .. }")
+    }
+}
+
+impl Signer {
+    /// A signer with the 32-byte `key`, stamping `link_id` into what it signs.
+    pub fn new(key: [u8; 32], link_id: u8) -> Self {
+        Self {
+            data: mavlink_core::SigningData::from_config(mavlink_core::SigningConfig::new(
+                key, link_id, true, false,
+            )),
+        }
+    }
+
+    /// The key as MAVProxy's `signing setup PASSPHRASE` makes it: SHA-256 of the passphrase.
+    pub fn key_from_passphrase(passphrase: &str) -> [u8; 32] {
+        use sha2::Digest;
+        let mut h = sha2::Sha256::new();
+        h.update(passphrase.as_bytes());
+        h.finalize().into()
+    }
+
+    /// Whether a received frame carries a valid, fresh signature (it then counts as seen).
+    pub fn accept(&self, frame: &Frame, _link: u8) -> bool {
+        if frame.header.version != MavlinkVersion::V2 || frame.signature.is_none() {
+            return false;
+        }
+        let bytes = frame.to_bytes();
+        let Some(raw) = raw_v2(&bytes) else {
+            return false;
+        };
+        self.data.verify_signature(&raw)
+    }
+
+    /// Signs an unsigned MAVLink 2 frame (sets the signed flag, recomputes the checksum, appends
+    /// the signature). Anything else (MAVLink 1, already signed) is returned unchanged.
+    pub fn sign(&self, frame: &[u8]) -> Vec<u8> {
+        if frame.len() < 12 || frame[0] != STX_V2 || frame[2] & IFLAG_SIGNED != 0 {
+            return frame.to_vec();
+        }
+        let n = frame.len();
+        let msg_id = u32::from_le_bytes([frame[7], frame[8], frame[9], 0]);
+        let mut bytes = frame.to_vec();
+        bytes[2] |= IFLAG_SIGNED;
+        let crc = crc_x25(&bytes[1..n - 2], dialect::crc_extra(msg_id).unwrap_or(0));
+        bytes[n - 2..].copy_from_slice(&crc.to_le_bytes());
+        bytes.extend_from_slice(&[0u8; SIGNATURE_LEN]);
+        let Some(mut raw) = raw_v2(&bytes) else {
+            return frame.to_vec();
+        };
+        self.data.sign_message(&mut raw);
+        raw.raw_bytes().to_vec()
+    }
+}
+
+fn raw_v2(bytes: &[u8]) -> Option<mavlink_core::MAVLinkV2MessageRaw> {
+    let mut buf = [0u8; 283];
+    if bytes.len() > buf.len() {
+        return None;
+    }
+    buf[..bytes.len()].copy_from_slice(bytes);
+    Some(mavlink_core::MAVLinkV2MessageRaw::from_bytes_unparsed(buf))
 }
 
 /// The MAVLink checksum (CRC-16/MCRF4XX, "X.25") over `bytes` followed by `crc_extra`.

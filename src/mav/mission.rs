@@ -91,7 +91,35 @@ fn is_global_frame(f: MavFrame) -> bool {
 
 /// Checks one received item; the error is the MISSION_ACK result to answer with.
 fn check_item(item: &MISSION_ITEM_INT_DATA) -> Result<(), MavMissionResult> {
+    // NaN means "unset" for a parameter (MAVLink's rule); an infinite one is an error.
+    for (v, err) in [
+        (item.param1, MavMissionResult::MAV_MISSION_INVALID_PARAM1),
+        (item.param2, MavMissionResult::MAV_MISSION_INVALID_PARAM2),
+        (item.param3, MavMissionResult::MAV_MISSION_INVALID_PARAM3),
+        (item.param4, MavMissionResult::MAV_MISSION_INVALID_PARAM4),
+    ] {
+        if v.is_infinite() {
+            return Err(err);
+        }
+    }
     if item.frame == MavFrame::MAV_FRAME_MISSION {
+        // Commands that fly to a position need a global frame.
+        use super::dialect::MavCmd as C;
+        if matches!(
+            item.command,
+            C::MAV_CMD_NAV_WAYPOINT
+                | C::MAV_CMD_NAV_LOITER_UNLIM
+                | C::MAV_CMD_NAV_LOITER_TURNS
+                | C::MAV_CMD_NAV_LOITER_TIME
+                | C::MAV_CMD_NAV_LAND
+                | C::MAV_CMD_NAV_TAKEOFF
+                | C::MAV_CMD_NAV_SPLINE_WAYPOINT
+        ) {
+            return Err(MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME);
+        }
+        if item.z.is_infinite() {
+            return Err(MavMissionResult::MAV_MISSION_INVALID_PARAM7);
+        }
         return Ok(());
     }
     if !is_global_frame(item.frame) {
@@ -257,6 +285,8 @@ pub struct MissionServer {
     completed: Option<Completed>,
     current_seq: u16,
     events: Vec<MissionServerEvent>,
+    /// What a download returns as item 0 of the mission (ArduPilot: home), if set.
+    home_item: Option<MISSION_ITEM_INT_DATA>,
 }
 
 impl MissionServer {
@@ -269,7 +299,14 @@ impl MissionServer {
             completed: None,
             current_seq: 0,
             events: Vec::new(),
+            home_item: None,
         }
+    }
+
+    /// Sets what a download returns as item 0 of the mission: ArduPilot always returns home
+    /// there, whatever was uploaded as item 0 (None: the uploaded item).
+    pub fn set_home_item(&mut self, item: Option<MISSION_ITEM_INT_DATA>) {
+        self.home_item = item;
     }
 
     /// Its settings.
@@ -589,6 +626,29 @@ impl MissionServer {
         vec![self.ack(sender, t, MavMissionResult::MAV_MISSION_ACCEPTED)]
     }
 
+    /// An item the caller could not decode (its command or frame unknown to the dialect), refused
+    /// with `result`: when it is the item the upload waits for, the transfer ends with that
+    /// result at once (the previous plan stays) instead of stalling until the time-out.
+    pub fn on_refused_item(
+        &mut self,
+        sender: Sender,
+        seq: u16,
+        mission_type: u8,
+        result: MavMissionResult,
+        _now_s: f64,
+    ) -> Vec<DialectMessage> {
+        let t: MavMissionType = num_traits::FromPrimitive::from_u8(mission_type)
+            .unwrap_or(MavMissionType::MAV_MISSION_TYPE_MISSION);
+        let Some(u) = &self.upload else {
+            return Vec::new();
+        };
+        if u.partner != sender || u.mission_type != t || usize::from(seq) != u.items.len() {
+            return Vec::new();
+        }
+        self.upload = None;
+        vec![self.ack(sender, t, result)]
+    }
+
     fn on_download_request(
         &mut self,
         sender: Sender,
@@ -610,7 +670,10 @@ impl MissionServer {
                 MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
             )];
         };
-        let mut item = stored.clone();
+        let mut item = match &self.home_item {
+            Some(home) if i == 0 && seq == 0 => home.clone(),
+            _ => stored.clone(),
+        };
         item.seq = seq;
         item.target_system = sender.sysid;
         item.target_component = sender.compid;

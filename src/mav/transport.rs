@@ -18,8 +18,10 @@ use tokio::sync::mpsc;
 /// Errors of the transport layer.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
-    /// The endpoint string is not `udpin:HOST:PORT` or `udpout:HOST:PORT`.
-    #[error("endpoint {endpoint:?}: {reason} (expected udpin:HOST:PORT or udpout:HOST:PORT)")]
+    /// The endpoint string is not `udpin:HOST:PORT`, `udpout:HOST:PORT` or `tcpin:HOST:PORT`.
+    #[error(
+        "endpoint {endpoint:?}: {reason} (expected udpin:HOST:PORT, udpout:HOST:PORT or tcpin:HOST:PORT)"
+    )]
     BadEndpoint {
         /// The string given.
         endpoint: String,
@@ -53,6 +55,9 @@ pub enum Endpoint {
     /// `udpout:HOST:PORT`: send to that address from an ephemeral port, answer whoever replies
     /// (ArduPilot SITL's outputs behave so; a client listening with `udpin:` connects).
     UdpOut(SocketAddr),
+    /// `tcpin:HOST:PORT`: listen there and serve every client that connects (ArduPilot's SITL
+    /// serves TCP 5760). Only the SITL's wiring serves it; [`UdpLink`] refuses it.
+    TcpIn(SocketAddr),
 }
 
 impl FromStr for Endpoint {
@@ -74,6 +79,7 @@ impl FromStr for Endpoint {
         match kind {
             "udpin" => Ok(Self::UdpIn(addr)),
             "udpout" => Ok(Self::UdpOut(addr)),
+            "tcpin" => Ok(Self::TcpIn(addr)),
             other => Err(bad(&format!("unknown scheme {other:?}"))),
         }
     }
@@ -84,6 +90,7 @@ impl fmt::Display for Endpoint {
         match self {
             Self::UdpIn(a) => write!(f, "udpin:{a}"),
             Self::UdpOut(a) => write!(f, "udpout:{a}"),
+            Self::TcpIn(a) => write!(f, "tcpin:{a}"),
         }
     }
 }
@@ -182,6 +189,12 @@ impl UdpLink {
     /// Opens the socket for `endpoint`, sending as `sysid`/`compid` (inside a tokio runtime).
     pub async fn open(endpoint: Endpoint, sysid: u8, compid: u8) -> Result<Self, TransportError> {
         let bind_addr: SocketAddr = match endpoint {
+            Endpoint::TcpIn(_) => {
+                return Err(TransportError::BadEndpoint {
+                    endpoint: endpoint.to_string(),
+                    reason: "a UDP link cannot serve TCP".into(),
+                });
+            }
             Endpoint::UdpIn(a) => a,
             Endpoint::UdpOut(target) if target.is_ipv4() => SocketAddr::from(([0, 0, 0, 0], 0)),
             Endpoint::UdpOut(_) => SocketAddr::from(([0u16; 8], 0)),

@@ -497,7 +497,7 @@ impl Vehicle {
                 "Velocity target: not flying in GUIDED".into(),
             ));
         }
-        if !v_nav.iter().all(|x| x.is_finite()) {
+        if !v_nav.iter().all(|x| x.is_finite()) || yaw.is_some_and(|y| !y.is_finite()) {
             return Err(Refusal::Failed("Velocity target: not finite".into()));
         }
         let s = v_nav.norm();

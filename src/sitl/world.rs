@@ -112,6 +112,16 @@ pub struct World {
     pub camera: CameraParams,
     /// Navigation drift.
     pub drift: DriftParams,
+    /// Whether the vehicle knows its global origin at boot (`[origin] at_boot`, default true).
+    /// A GPS-denied ArduCopter does not: no GLOBAL_POSITION_INT and no AUTO until a
+    /// SET_GPS_GLOBAL_ORIGIN.
+    pub origin_at_boot: bool,
+    /// Virtual time of an odometry reset (`[odometry] reset_at_s`): the reported estimate jumps
+    /// and ODOMETRY's `reset_counter` increments, as after a VIO relocalisation.
+    pub odometry_reset_at_s: Option<f64>,
+    /// A tracking dropout (`[odometry] dropout_s = [start, end]`) during which ODOMETRY's
+    /// `quality` falls.
+    pub odometry_dropout_s: Option<(f64, f64)>,
 }
 
 #[derive(Deserialize)]
@@ -127,6 +137,14 @@ struct WorldFile {
     landmarks: Vec<LandmarkFile>,
     camera: Option<CameraFile>,
     drift: Option<DriftFile>,
+    odometry: Option<OdometryFile>,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct OdometryFile {
+    reset_at_s: Option<f64>,
+    dropout_s: Option<[f64; 2]>,
 }
 
 #[derive(Deserialize)]
@@ -135,6 +153,7 @@ struct OriginFile {
     lat_deg: f64,
     lon_deg: f64,
     alt_m: f64,
+    at_boot: Option<bool>,
 }
 
 #[derive(Deserialize)]
@@ -366,6 +385,13 @@ impl World {
             landmarks,
             camera,
             drift,
+            origin_at_boot: o.at_boot.unwrap_or(true),
+            odometry_reset_at_s: file.odometry.as_ref().and_then(|f| f.reset_at_s),
+            odometry_dropout_s: file
+                .odometry
+                .as_ref()
+                .and_then(|f| f.dropout_s)
+                .map(|[a, b]| (a, b)),
         };
         world.validate()?;
         Ok(world)
@@ -373,6 +399,18 @@ impl World {
 
     /// Checks the ranges of every number (also for worlds built in code).
     pub fn validate(&self) -> Result<(), SitlError> {
+        if let Some(t) = self.odometry_reset_at_s {
+            field("odometry.reset_at_s", t, t >= 0.0, "must be non-negative")?;
+        }
+        if let Some((a, b)) = self.odometry_dropout_s {
+            field("odometry.dropout_s[0]", a, a >= 0.0, "must be non-negative")?;
+            field(
+                "odometry.dropout_s[1]",
+                b,
+                b > a,
+                "must follow dropout_s[0]",
+            )?;
+        }
         let c = &self.camera;
         let pi = std::f64::consts::PI;
         field(
@@ -504,6 +542,9 @@ impl World {
             landmarks,
             camera: CameraParams::default(),
             drift: DriftParams::default(),
+            origin_at_boot: true,
+            odometry_reset_at_s: None,
+            odometry_dropout_s: None,
         }
     }
 
