@@ -43,13 +43,6 @@ const CHI2_3_99: f64 = 11.345;
 fn viewpoint_chooses_t2_and_flies_it_to_the_goal_on_both_worlds() {
     for name in ["one-landmark", "multi-landmark"] {
         let r = fly(name, IdentificationMode::Viewpoint, None, None);
-        eprintln!(
-            "{name}: decision {:?}\nlandmarks {:?}\nkeyframes {}..{:?}",
-            r.decision,
-            r.landmarks_xy,
-            r.estimate_xy.len(),
-            r.estimate_xy.last()
-        );
         assert_eq!(r.chosen, "T2", "{name}: {:?}", r.candidates);
         let t1 = &r.candidates["T1"];
         let t2 = &r.candidates["T2"];
@@ -118,7 +111,16 @@ fn replay_reaches_the_live_decisions_bit_for_bit() {
         SmootherParams::default(),
     )
     .unwrap();
-    assert_eq!(r.decisions.len(), 1);
+    assert_eq!(
+        r.decisions.len(),
+        1,
+        "{:#?}\nlive {:#?}",
+        r.decisions
+            .iter()
+            .map(|d| (d.trigger, d.time_s, d.keyframes))
+            .collect::<Vec<_>>(),
+        (live.decision.trigger, live.decision.time_s)
+    );
     assert_eq!(
         r.decisions[0], live.decision,
         "decision and predicted values identical"

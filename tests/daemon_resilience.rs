@@ -47,7 +47,8 @@ fn autopilot_silent_for_5_s_pauses_uploads_keeps_the_map_and_asks_for_streams_ag
     // Silence begins when the plan upload starts and lasts 5 s.
     let truth = {
         let mut hook = |o: &mut Out, now: u64| -> bool {
-            if let Out::Msg(MavMessage::COMMAND_ACK(a)) = o
+            if let Out::Msg(MavMessage::COMMAND_ACK(a)) | Out::Camera(MavMessage::COMMAND_ACK(a)) =
+                o
                 && a.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL
                 && silent_from.get().is_some_and(|t| now >= t + 5_000_000)
             {

@@ -20,7 +20,7 @@ use crate::mav::dialect::{DialectMessage, MavMessage};
 use crate::mav::frame::{DecodeEvent, Frame, FrameDecoder, FrameEncoder};
 use crate::perception::IdentificationMode;
 use crate::sitl::autopilot::{Autopilot, AutopilotOptions, Dest, Out};
-use crate::sitl::link::{landmark_message, raw_command_ack};
+use crate::sitl::link::OutEncoder;
 use crate::sitl::sim::TruthSample;
 use crate::sitl::world::World;
 
@@ -149,31 +149,6 @@ pub fn demo_config(world: &World, base: Option<&Path>) -> Result<DaemonConfig, D
     cfg.origin.alt_m = alt;
     cfg.validate("demo configuration")?;
     Ok(cfg)
-}
-
-/// Frames the SITL's outputs as its link would.
-struct SitlWire {
-    enc: FrameEncoder,
-}
-
-impl SitlWire {
-    fn encode(&mut self, out: &Out) -> Option<Vec<u8>> {
-        match out {
-            Out::Msg(m) => self.enc.encode(&DialectMessage::from(m.clone())).ok(),
-            Out::Landmark(d) => landmark_message(d).and_then(|m| self.enc.encode(&m).ok()),
-            Out::RawCommandAck {
-                command,
-                result,
-                target_system,
-                target_component,
-            } => raw_command_ack(
-                &mut self.enc,
-                *command,
-                *result,
-                (*target_system, *target_component),
-            ),
-        }
-    }
 }
 
 fn decode_all(dec: &mut FrameDecoder, bytes: &[u8]) -> Vec<Frame> {
@@ -340,7 +315,7 @@ pub struct Flight {
     pub ap: Autopilot,
     /// The daemon.
     pub daemon: DaemonSide,
-    wire: SitlWire,
+    wire: OutEncoder,
     sitl_dec: FrameDecoder,
     /// Virtual time (µs).
     pub now_us: u64,
@@ -368,12 +343,7 @@ impl Flight {
                 },
             ),
             daemon: DaemonSide::new(cfg, mode, smoother, tlog)?,
-            wire: SitlWire {
-                enc: FrameEncoder::new(
-                    crate::sitl::autopilot::SYSID,
-                    crate::sitl::autopilot::COMPID,
-                ),
-            },
+            wire: OutEncoder::new(),
             sitl_dec: FrameDecoder::new(),
             now_us: 0,
             truth_xy: Vec::new(),

@@ -138,6 +138,7 @@ pub struct Session {
     armed: bool,
     camera_compid: Option<u8>,
     fallback: bool,
+    odometry_seen: bool,
     attitude: Option<(f64, f64, f64)>,
     origin: Option<GeodeticOrigin>,
     origin_requested: bool,
@@ -153,6 +154,10 @@ pub struct Session {
     mission_count: Option<u16>,
     /// The current mission's end was handled.
     mission_ended: bool,
+    /// The current mission was seen active (a COMPLETE before that is the previous one's).
+    mission_started: bool,
+    /// The opaque id in the ACK of our running upload.
+    ack_opaque_id: u32,
     autostart: Autostart,
     next_heartbeat_us: u64,
     next_period_us: u64,
@@ -189,6 +194,7 @@ impl Session {
             armed: false,
             camera_compid: None,
             fallback: false,
+            odometry_seen: false,
             attitude: None,
             origin: None,
             origin_requested: false,
@@ -202,6 +208,8 @@ impl Session {
             mission_current: 0,
             mission_count: None,
             mission_ended: false,
+            mission_started: false,
+            ack_opaque_id: 0,
             autostart,
             next_heartbeat_us: 0,
             next_period_us: u64::MAX,
@@ -377,8 +385,15 @@ impl Session {
             return a;
         }
         match msg {
-            MavMessage::ODOMETRY(o) if !self.fallback => match odometry_from_mavlink(o) {
-                Ok(s) => a.inputs.push(Input::Odometry(Box::new(s))),
+            MavMessage::ODOMETRY(o) => match odometry_from_mavlink(o) {
+                Ok(s) => {
+                    if self.fallback {
+                        tracing::info!("ODOMETRY arrives after all: leaving the fallback");
+                        self.fallback = false;
+                    }
+                    self.odometry_seen = true;
+                    a.inputs.push(Input::Odometry(Box::new(s)));
+                }
                 Err(e) => self.bad_value("ODOMETRY", now_us, e.to_string()),
             },
             MavMessage::ATTITUDE(att) if self.fallback => {
@@ -439,20 +454,27 @@ impl Session {
                 if self.mission_current != mc.seq {
                     self.mission_current = mc.seq;
                 }
-                // A mission id that is not the one seen after our upload: someone else's.
-                if mc.mission_id != 0 {
-                    match self.mission_id {
-                        None => self.mission_id = Some(mc.mission_id),
-                        Some(id) if id != mc.mission_id && self.upload.is_none() => {
+                // A mission id other than the one our upload's ACK announced: someone else's.
+                if mc.mission_id != 0 && self.upload.is_none() {
+                    match (self.mission, self.mission_id) {
+                        (Some(MissionKind::Survey | MissionKind::Plan(_)), None) => {}
+                        (_, Some(id)) if id == mc.mission_id => {}
+                        (_, None) => self.mission_id = Some(mc.mission_id),
+                        (_, Some(_)) => {
                             self.mission = Some(MissionKind::External);
                             self.mission_id = Some(mc.mission_id);
                             self.mission_count = None;
                             self.mission_ended = false;
+                            self.mission_started = false;
                         }
-                        _ => {}
                     }
                 }
-                if mc.mission_state == crate::mav::dialect::MissionState::MISSION_STATE_COMPLETE {
+                if mc.mission_state == crate::mav::dialect::MissionState::MISSION_STATE_ACTIVE {
+                    self.mission_started = true;
+                }
+                if self.mission_started
+                    && mc.mission_state == crate::mav::dialect::MissionState::MISSION_STATE_COMPLETE
+                {
                     self.on_mission_end(now_us, &mut a);
                 }
                 if let Some(MissionKind::Plan(revision)) = self.mission {
@@ -462,10 +484,11 @@ impl Session {
                     });
                 }
             }
-            MavMessage::MISSION_ITEM_REACHED(r)
-                if self.last_item().is_some_and(|last| r.seq >= last) =>
-            {
-                self.on_mission_end(now_us, &mut a);
+            MavMessage::MISSION_ITEM_REACHED(r) => {
+                self.mission_started = true;
+                if self.last_item().is_some_and(|last| r.seq >= last) {
+                    self.on_mission_end(now_us, &mut a);
+                }
             }
             _ => {}
         }
@@ -477,6 +500,9 @@ impl Session {
                 | MavMessage::MISSION_REQUEST_INT(_)
                 | MavMessage::MISSION_ACK(_)
         );
+        if let MavMessage::MISSION_ACK(ack) = msg {
+            self.ack_opaque_id = ack.opaque_id;
+        }
         if let Some(up) = &mut self.upload
             && for_uploader
         {
@@ -672,7 +698,8 @@ impl Session {
         a: &mut Actions,
     ) {
         match purpose {
-            Purpose::Stream(ODOMETRY_ID) if !ok => {
+            // Only a refusal means the vehicle will not stream it; a lost ACK does not.
+            Purpose::Stream(ODOMETRY_ID) if !ok && result.is_some() && !self.odometry_seen => {
                 tracing::warn!(
                     ?result,
                     "ODOMETRY refused: falling back to LOCAL_POSITION_NED + ATTITUDE"
@@ -801,10 +828,11 @@ impl Session {
         self.stats.uploads_completed += 1;
         tracing::info!(kind = ?up.kind, first = up.first, "mission accepted");
         self.mission = Some(up.kind);
-        self.mission_id = None;
+        self.mission_id = (self.ack_opaque_id != 0).then_some(self.ack_opaque_id);
         self.mission_total = 0;
         self.mission_count = Some(up.items.len() as u16);
         self.mission_ended = false;
+        self.mission_started = false;
         match up.kind {
             MissionKind::Survey => {
                 self.autostart = Autostart::Starting;
