@@ -175,7 +175,7 @@ fn bounded_incremental_reaches_reference(file: &str, stem: &str) {
         smoother: SmootherParams {
             decrease_tolerance: 1e-4,
             max_region_variables: Some(8),
-            ..SmootherParams::default()
+            ..SmootherParams::exact()
         },
         ..SolveOptions::default()
     };

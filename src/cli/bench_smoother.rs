@@ -46,10 +46,9 @@ Smoother::update: median and p99 update time over the 200 updates ending at keyf
 5,000 (and at the end of every lap), with the online chi2 against a batch Gauss-Newton solve of \
 the same graph at 1,000 keyframes and at the end (chi2_gap_rel = (online - batch) / batch). \
 After the last update one Smoother::settle runs, timed, and its distance from the batch \
-optimum is reported. The online sequence runs with --preset online \
-(SmootherParams::online_flight: bounded, lazy, short windowed rings, landmark summaries) unless \
-told --preset exact (the batch optimum after every update; about 7 minutes); the other smoother \
-flags adjust the preset. --online-keyframes shortens the run; the 5,000-keyframe figures are \
+optimum is reported. The online sequence runs with SmootherParams::default() unless told \
+--preset exact (the batch optimum after every update; about 7 minutes) or --preset online; the \
+other smoother flags adjust the preset. --online-keyframes shortens the run; the 5,000-keyframe figures are \
 then absent. Peak memory is the process's VmHWM. Build with --release for meaningful figures.")]
 pub struct BenchSmootherArgs {
     /// Print one JSON object instead of the table.
@@ -115,6 +114,8 @@ struct OnlineRow {
     chi2_gap_rel_1000: f64,
     chi2_gap_rel_end: f64,
     decrease_tolerance: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    routine_decrease_tolerance: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     max_region_variables: Option<usize>,
     /// Set when relinearisation was lazy, with this threshold.
@@ -273,7 +274,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         };
         let start = Instant::now();
         let mut clock = || start.elapsed().as_secs_f64();
-        let smoother = args.smoother.params(Preset::Online)?;
+        let smoother = args.smoother.params(Preset::Default)?;
         let run = run_online(&params, smoother.clone(), &[1000, n], &mut clock)
             .context("online sequence")?;
         let total_s = start.elapsed().as_secs_f64();
@@ -313,6 +314,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             chi2_gap_rel_1000: gap(1000),
             chi2_gap_rel_end: gap(n),
             decrease_tolerance: smoother.decrease_tolerance,
+            routine_decrease_tolerance: smoother.routine_decrease_tolerance,
             max_region_variables: smoother.max_region_variables,
             lazy_relinearize_threshold: smoother
                 .lazy_relinearization

@@ -6,10 +6,15 @@ use sightline::estimation::smoother::SmootherParams;
 /// A named set of smoother settings that the other flags then adjust.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Preset {
+    /// `SmootherParams::default()`: bounded updates at 1e-6 of chi2 where a landmark is
+    /// re-observed and 1e-3 where only poses are added, lazy relinearisation past 0.1, landmark
+    /// summaries, rings through a much-observed landmark's newest 20 factors of the last 20
+    /// updates; a settle removes the remainder.
+    Default,
     /// Exact updates: the estimate is the batch optimum after every update.
     Exact,
-    /// `SmootherParams::online_flight()`: --decrease-tolerance 1e-6 --relinearize-threshold 0.1
-    /// --ring-factors 20 --ring-window 20, landmark summaries; a settle removes the remainder.
+    /// `SmootherParams::online_flight()`: the default with 1e-6 for every update, pose-only
+    /// ones included (the online benchmark's settings before the default chose per update).
     Online,
 }
 
@@ -17,7 +22,8 @@ impl Preset {
     /// The settings this preset names.
     pub fn params(self) -> SmootherParams {
         match self {
-            Preset::Exact => SmootherParams::default(),
+            Preset::Default => SmootherParams::default(),
+            Preset::Exact => SmootherParams::exact(),
             Preset::Online => SmootherParams::online_flight(),
         }
     }
@@ -26,14 +32,24 @@ impl Preset {
 /// Flags that tune `Smoother::update`; each adjusts the preset's value.
 #[derive(clap::Args, Clone, Debug)]
 pub struct SmootherArgs {
-    /// The settings the other flags adjust [default: exact for solve, online for bench].
+    /// The settings the other flags adjust [default: default].
     #[arg(long, value_enum, value_name = "NAME")]
     pub preset: Option<Preset>,
     /// The solved region grows until the chi2 decrease still available outside it is at most
-    /// this fraction of chi2 [exact: 1e-9, online: 1e-6]. Looser is faster per update, and
-    /// leaves a bookkept remainder for a settle.
+    /// this fraction of chi2 [default and online: 1e-6, exact: 1e-9]. Looser is faster per
+    /// update, and leaves a bookkept remainder for a settle.
     #[arg(long, value_name = "F")]
     pub decrease_tolerance: Option<f64>,
+    /// The tolerance of routine updates: those that re-observe no landmark, or whose new
+    /// factors' chi2 is at most --surprise-chi2 per residual component [default: 1e-3; exact
+    /// and online: --decrease-tolerance]. Without this flag a given --decrease-tolerance
+    /// applies to those updates too.
+    #[arg(long, value_name = "F")]
+    pub routine_decrease_tolerance: Option<f64>,
+    /// A landmark re-observation whose new factors' chi2 exceeds this per residual component
+    /// is a surprise (a loop closed after drift), solved to --decrease-tolerance [default: 9].
+    #[arg(long, value_name = "X")]
+    pub surprise_chi2: Option<f64>,
     /// Bounded updates: re-solve at most about N variables per update (what is left waits for
     /// later updates or a settle).
     #[arg(long, value_name = "N")]
@@ -66,6 +82,11 @@ impl SmootherArgs {
         for (flag, value) in [
             ("--decrease-tolerance", self.decrease_tolerance),
             ("--relinearize-threshold", self.relinearize_threshold),
+            (
+                "--routine-decrease-tolerance",
+                self.routine_decrease_tolerance,
+            ),
+            ("--surprise-chi2", self.surprise_chi2),
         ] {
             if let Some(v) = value {
                 ensure!(
@@ -88,6 +109,15 @@ impl SmootherArgs {
         );
         Ok(SmootherParams {
             decrease_tolerance: self.decrease_tolerance.unwrap_or(base.decrease_tolerance),
+            routine_decrease_tolerance: match (
+                self.routine_decrease_tolerance,
+                self.decrease_tolerance,
+            ) {
+                (Some(t), _) => Some(t),
+                (None, Some(_)) => None,
+                (None, None) => base.routine_decrease_tolerance,
+            },
+            surprise_chi2_per_dim: self.surprise_chi2.unwrap_or(base.surprise_chi2_per_dim),
             max_region_variables: self.max_region.or(base.max_region_variables),
             relinearize_threshold: self
                 .relinearize_threshold

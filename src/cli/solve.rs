@@ -161,7 +161,7 @@ pub fn run(args: SolveArgs) -> anyhow::Result<ExitCode> {
             EngineArg::Local => Engine::Local,
             EngineArg::Refactor => Engine::Refactor,
         },
-        ..args.smoother.params(Preset::Exact)?
+        ..args.smoother.params(Preset::Default)?
     };
     let dataset = Dataset::load(&args.file)?;
     let marginal = match args.marginal.as_deref() {
@@ -286,6 +286,8 @@ struct Summary {
 struct SmootherSummary {
     engine: &'static str,
     decrease_tolerance: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    routine_decrease_tolerance: Option<f64>,
     relinearize_threshold: f64,
     lazy_relinearization: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -355,6 +357,7 @@ impl Summary {
                         Engine::Refactor => "refactor",
                     },
                     decrease_tolerance: p.decrease_tolerance,
+                    routine_decrease_tolerance: p.routine_decrease_tolerance,
                     relinearize_threshold: p.relinearize_threshold,
                     lazy_relinearization: p.lazy_relinearization,
                     ring_factors: p.ring_factors,

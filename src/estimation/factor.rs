@@ -71,9 +71,11 @@ impl NoiseModel {
     /// Independent components with the given sigmas.
     pub fn diagonal(sigmas: &[f64]) -> Result<Self, EstimationError> {
         if let Some(s) = sigmas.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
-            return Err(EstimationError::Invalid(format!(
-                "noise sigma must be finite and > 0, got {s}"
-            )));
+            return Err(EstimationError::InvalidParameter {
+                name: "noise sigma",
+                value: *s,
+                requirement: "finite and > 0",
+            });
         }
         let d = DVector::from_iterator(sigmas.len(), sigmas.iter().map(|s| 1.0 / s));
         Ok(Self::from_sqrt_information(DMatrix::from_diagonal(&d)))
@@ -82,13 +84,15 @@ impl NoiseModel {
     /// From a full information matrix `Σ⁻¹` (symmetric positive definite).
     pub fn from_information(information: DMatrix<f64>) -> Result<Self, EstimationError> {
         if !information.is_square() || information.iter().any(|v| !v.is_finite()) {
-            return Err(EstimationError::Invalid(
-                "information matrix must be square and finite".into(),
-            ));
+            return Err(EstimationError::NotPositiveDefiniteInput {
+                what: "information matrix",
+            });
         }
-        let chol = information.cholesky().ok_or_else(|| {
-            EstimationError::Invalid("information matrix is not positive definite".into())
-        })?;
+        let chol = information
+            .cholesky()
+            .ok_or(EstimationError::NotPositiveDefiniteInput {
+                what: "information matrix",
+            })?;
         // Σ⁻¹ = L Lᵀ, so R = Lᵀ gives RᵀR = Σ⁻¹.
         Ok(Self::from_sqrt_information(chol.l().transpose()))
     }
@@ -108,8 +112,8 @@ impl NoiseModel {
         let inv = covariance
             .clone()
             .cholesky()
-            .ok_or_else(|| {
-                EstimationError::Invalid("covariance matrix is not positive definite".into())
+            .ok_or(EstimationError::NotPositiveDefiniteInput {
+                what: "covariance matrix",
             })?
             .inverse();
         Self::from_information(inv)
@@ -224,11 +228,11 @@ impl<R: Residual> NoiseModelFactor<R> {
     /// A Gaussian factor.
     pub fn new(residual: R, noise: NoiseModel) -> Result<Self, EstimationError> {
         if noise.dim() != residual.dim() {
-            return Err(EstimationError::Invalid(format!(
-                "noise model has dimension {} but the residual has {}",
-                noise.dim(),
-                residual.dim()
-            )));
+            return Err(EstimationError::DimensionMismatch {
+                what: "noise model's dimension against its residual's",
+                expected: residual.dim(),
+                found: noise.dim(),
+            });
         }
         Ok(NoiseModelFactor {
             residual,

@@ -48,9 +48,10 @@ impl BlockLayout {
         let mut off = 0;
         for (b, (&k, &d)) in keys.iter().zip(dims).enumerate() {
             if index.insert(k, b).is_some() {
-                return Err(EstimationError::Invalid(format!(
-                    "key {k} appears twice in a variable ordering"
-                )));
+                return Err(EstimationError::DuplicateKey {
+                    key: k,
+                    context: "a variable ordering",
+                });
             }
             offsets.push(off);
             off += d;
@@ -71,9 +72,10 @@ impl BlockLayout {
         for (b, &k) in keys.iter().enumerate() {
             let v = values.variable(k).ok_or(EstimationError::MissingKey(k))?;
             if index.insert(k, b).is_some() {
-                return Err(EstimationError::Invalid(format!(
-                    "key {k} appears twice in a variable ordering"
-                )));
+                return Err(EstimationError::DuplicateKey {
+                    key: k,
+                    context: "a variable ordering",
+                });
             }
             offsets.push(off);
             off += v.dim();
@@ -173,7 +175,10 @@ pub fn block_amd_order<'a>(
     for k in last {
         let &i = pos.get(k).ok_or(EstimationError::MissingKey(*k))?;
         if is_last[i] {
-            return Err(EstimationError::Invalid(format!("key {k} requested twice")));
+            return Err(EstimationError::DuplicateKey {
+                key: *k,
+                context: "the keys ordered last",
+            });
         }
         is_last[i] = true;
     }
@@ -235,8 +240,13 @@ pub fn amd_block_order(
     let mut perm_inv = vec![0usize; m];
     if m > 0 {
         let sym = SymbolicSparseColMatRef::new_checked(m, m, &col_ptr, None, &row_idx);
-        let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(m, row_idx.len()))
-            .map_err(|_| EstimationError::Invalid("out of memory computing an ordering".into()))?;
+        let mut mem =
+            MemBuffer::try_new(amd::order_scratch::<usize>(m, row_idx.len())).map_err(|_| {
+                EstimationError::LinearAlgebra {
+                    stage: "allocating the ordering's workspace",
+                    detail: None,
+                }
+            })?;
         amd::order(
             &mut perm,
             &mut perm_inv,
@@ -244,7 +254,10 @@ pub fn amd_block_order(
             amd::Control::default(),
             MemStack::new(&mut mem),
         )
-        .map_err(|e| EstimationError::Invalid(format!("AMD ordering failed: {e:?}")))?;
+        .map_err(|e| EstimationError::LinearAlgebra {
+            stage: "AMD ordering",
+            detail: Some(format!("{e:?}")),
+        })?;
     }
     Ok(perm)
 }
@@ -498,10 +511,11 @@ impl NormalEquations {
         with_h: bool,
     ) -> Result<(), EstimationError> {
         if n_factors != pattern.n_factors() {
-            return Err(EstimationError::Invalid(format!(
-                "{n_factors} linear factors for a pattern built from {}",
-                pattern.n_factors()
-            )));
+            return Err(EstimationError::DimensionMismatch {
+                what: "linear factors against the pattern's",
+                expected: pattern.n_factors(),
+                found: n_factors,
+            });
         }
         if with_h {
             self.h.clear();
@@ -517,21 +531,28 @@ impl NormalEquations {
             let b = factor(f, &mut jacobians);
             let blocks = pattern.blocks_of(f);
             if jacobians.len() != blocks.len() {
-                return Err(EstimationError::Invalid(format!(
-                    "linear factor {f} has {} Jacobian blocks for {} keys",
-                    jacobians.len(),
-                    blocks.len()
-                )));
+                return Err(EstimationError::DimensionMismatch {
+                    what: "a linear factor's Jacobian blocks against its keys",
+                    expected: blocks.len(),
+                    found: jacobians.len(),
+                });
             }
             let m = b.len();
-            for (p, (jac, &blk)) in jacobians.iter().zip(blocks).enumerate() {
+            for (jac, &blk) in jacobians.iter().zip(blocks) {
                 let d = layout.block_dim(blk as usize);
-                if jac.nrows() != m || jac.ncols() != d {
-                    return Err(EstimationError::Invalid(format!(
-                        "linear factor {f}: Jacobian {p} is {}×{}, expected {m}×{d}",
-                        jac.nrows(),
-                        jac.ncols()
-                    )));
+                if jac.nrows() != m {
+                    return Err(EstimationError::DimensionMismatch {
+                        what: "a Jacobian block's rows against its factor's residual",
+                        expected: m,
+                        found: jac.nrows(),
+                    });
+                }
+                if jac.ncols() != d {
+                    return Err(EstimationError::DimensionMismatch {
+                        what: "a Jacobian block's columns against its variable",
+                        expected: d,
+                        found: jac.ncols(),
+                    });
                 }
             }
             self.b_squared += b.iter().map(|v| v * v).sum::<f64>();
@@ -583,8 +604,8 @@ impl NormalEquations {
         factor: impl FnMut(usize, &mut Vec<&'s DMatrix<f64>>) -> &'s [f64],
     ) -> Result<(), EstimationError> {
         if self.h.len() != pattern.nnz() {
-            return Err(EstimationError::Invalid(
-                "right-hand side for equations assembled on another pattern".into(),
+            return Err(EstimationError::Misuse(
+                "right-hand side for equations assembled on another pattern",
             ));
         }
         self.assemble_from(pattern, n_factors, factor, false)
@@ -740,8 +761,8 @@ impl SparseCholesky {
         let n = pattern.dim();
         if variant == FactorVariant::Dense {
             if ordering != ScalarOrdering::Identity {
-                return Err(EstimationError::Invalid(
-                    "a dense Cholesky keeps the layout's order".into(),
+                return Err(EstimationError::Misuse(
+                    "a dense Cholesky keeps the layout's order",
                 ));
             }
             return Ok(SparseCholesky {
@@ -773,15 +794,19 @@ impl SparseCholesky {
             ..Default::default()
         };
         let symbolic = factorize_symbolic_cholesky(pattern.symbolic(), Side::Lower, ord, params)
-            .map_err(|e| EstimationError::Invalid(format!("symbolic Cholesky failed: {e:?}")))?;
+            .map_err(|e| EstimationError::LinearAlgebra {
+                stage: "symbolic Cholesky",
+                detail: Some(format!("{e:?}")),
+            })?;
         let identity_ordered = ordering == ScalarOrdering::Identity;
         let par = Par::Seq;
         let req = StackReq::any_of(&[
             symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
             symbolic.solve_in_place_scratch::<f64>(1, par),
         ]);
-        let mem = MemBuffer::try_new(req).map_err(|_| {
-            EstimationError::Invalid("out of memory for the Cholesky workspace".into())
+        let mem = MemBuffer::try_new(req).map_err(|_| EstimationError::LinearAlgebra {
+            stage: "allocating the Cholesky workspace",
+            detail: None,
         })?;
         let l_values = vec![0.0; symbolic.len_val()];
         Ok(SparseCholesky {
@@ -828,8 +853,8 @@ impl SparseCholesky {
         self.factored = false;
         let n = pattern.dim();
         if n != self.n || h.len() != pattern.nnz() {
-            return Err(EstimationError::Invalid(
-                "matrix does not match the analysed pattern".into(),
+            return Err(EstimationError::Misuse(
+                "matrix does not match the analysed pattern",
             ));
         }
         if h.iter().any(|v| !v.is_finite()) {
@@ -899,8 +924,8 @@ impl SparseCholesky {
     /// Solves `H x = rhs` in place with the last successful factorisation.
     pub fn solve_in_place(&mut self, rhs: &mut [f64]) -> Result<(), EstimationError> {
         if !self.factored {
-            return Err(EstimationError::Invalid(
-                "solve before a successful factorisation".into(),
+            return Err(EstimationError::Misuse(
+                "solve before a successful factorisation",
             ));
         }
         let n = rhs.len();
@@ -918,11 +943,13 @@ impl SparseCholesky {
     /// With the last variables ordered last, `L_bb · L_bbᵀ` is their marginal information.
     pub fn trailing_factor(&self, k: usize) -> Result<DMatrix<f64>, EstimationError> {
         if !self.factored {
-            return Err(EstimationError::Invalid("no factorisation".into()));
+            return Err(EstimationError::Misuse(
+                "trailing factor before a successful factorisation",
+            ));
         }
         if !self.identity_ordered {
-            return Err(EstimationError::Invalid(
-                "trailing block needs an identity-ordered analysis".into(),
+            return Err(EstimationError::Misuse(
+                "trailing block needs an identity-ordered analysis",
             ));
         }
         let n = self.n;

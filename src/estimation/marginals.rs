@@ -114,9 +114,7 @@ impl Marginals {
     /// Joint marginal information and covariance of `keys` from one factorisation.
     pub fn joint(&self, keys: &[Key]) -> Result<JointMarginal, EstimationError> {
         if keys.is_empty() {
-            return Err(EstimationError::Invalid(
-                "marginal of an empty set of keys".into(),
-            ));
+            return Err(EstimationError::EmptyQuery);
         }
         let mut wanted = std::collections::BTreeSet::new();
         for &k in keys {
@@ -124,7 +122,10 @@ impl Marginals {
                 return Err(EstimationError::MissingKey(k));
             }
             if !wanted.insert(k) {
-                return Err(EstimationError::Invalid(format!("key {k} requested twice")));
+                return Err(EstimationError::DuplicateKey {
+                    key: k,
+                    context: "a marginal query",
+                });
             }
         }
         let mut order: Vec<Key> = self

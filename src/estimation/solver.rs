@@ -127,43 +127,49 @@ impl SolverParams {
     /// Checks every field, naming the first bad one.
     pub fn validate(&self) -> Result<(), EstimationError> {
         let nonneg = [
-            ("relative_error_tol", self.relative_error_tol),
-            ("absolute_error_tol", self.absolute_error_tol),
-            ("error_tol", self.error_tol),
-            ("lambda_lower_bound", self.lambda_lower_bound),
-            ("min_model_fidelity", self.min_model_fidelity),
+            ("SolverParams.relative_error_tol", self.relative_error_tol),
+            ("SolverParams.absolute_error_tol", self.absolute_error_tol),
+            ("SolverParams.error_tol", self.error_tol),
+            ("SolverParams.lambda_lower_bound", self.lambda_lower_bound),
+            ("SolverParams.min_model_fidelity", self.min_model_fidelity),
         ];
         for (name, v) in nonneg {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(EstimationError::Invalid(format!(
-                    "solver {name} must be finite and >= 0, got {v}"
-                )));
+                return Err(EstimationError::InvalidParameter {
+                    name,
+                    value: v,
+                    requirement: "finite and >= 0",
+                });
             }
         }
         let pos = [
-            ("lambda_initial", self.lambda_initial),
-            ("lambda_upper_bound", self.lambda_upper_bound),
-            ("min_diagonal", self.min_diagonal),
-            ("max_diagonal", self.max_diagonal),
+            ("SolverParams.lambda_initial", self.lambda_initial),
+            ("SolverParams.lambda_upper_bound", self.lambda_upper_bound),
+            ("SolverParams.min_diagonal", self.min_diagonal),
+            ("SolverParams.max_diagonal", self.max_diagonal),
         ];
         for (name, v) in pos {
             if !(v.is_finite() && v > 0.0) {
-                return Err(EstimationError::Invalid(format!(
-                    "solver {name} must be finite and > 0, got {v}"
-                )));
+                return Err(EstimationError::InvalidParameter {
+                    name,
+                    value: v,
+                    requirement: "finite and > 0",
+                });
             }
         }
         if !(self.lambda_factor.is_finite() && self.lambda_factor > 1.0) {
-            return Err(EstimationError::Invalid(format!(
-                "solver lambda_factor must be finite and > 1, got {}",
-                self.lambda_factor
-            )));
+            return Err(EstimationError::InvalidParameter {
+                name: "SolverParams.lambda_factor",
+                value: self.lambda_factor,
+                requirement: "finite and > 1",
+            });
         }
         if self.min_diagonal > self.max_diagonal {
-            return Err(EstimationError::Invalid(format!(
-                "solver min_diagonal {} exceeds max_diagonal {}",
-                self.min_diagonal, self.max_diagonal
-            )));
+            return Err(EstimationError::InvalidParameter {
+                name: "SolverParams.min_diagonal",
+                value: self.min_diagonal,
+                requirement: "at most SolverParams.max_diagonal",
+            });
         }
         Ok(())
     }
@@ -1048,15 +1054,20 @@ mod tests {
 
     #[test]
     fn lm_recovers_from_a_bad_first_step_by_raising_lambda() {
-        // Range-only geometry from far off: GN overshoots; LM must still not increase chi2.
-        let (g, init, _) = nonlinear_problem();
-        let mut far = init.clone();
-        for j in 0..3u64 {
-            let k = Key::landmark(j);
-            let p = far.get::<Point3>(k).unwrap().0;
-            far.insert(k, Point3(p * 3.0));
-        }
-        let (_, report) = solve(
+        // atan residuals from far out: the Gauss-Newton step overshoots and increases chi2.
+        let mut g = Graph::new();
+        g.add(factor(
+            Atan {
+                keys: [Key::pose(0)],
+            },
+            &[1.0, 1.0],
+        ));
+        let mut far = Values::new();
+        far.insert(Key::pose(0), Point2::new(2.0, -2.5));
+        let (_, gn) = solve(&g, &far, &SolverParams::with_method(Method::GaussNewton)).unwrap();
+        assert_eq!(gn.termination, Termination::ErrorIncreased, "{gn:?}");
+        // LM starting with λ so small that its first trial is that Gauss-Newton step.
+        let (out, report) = solve(
             &g,
             &far,
             &SolverParams {
@@ -1069,6 +1080,11 @@ mod tests {
             report.chi2_history.windows(2).all(|w| w[1] <= w[0]),
             "{report:?}"
         );
-        assert!(report.factorizations >= report.iterations);
+        // λ was raised: trial steps were rejected and refactorised, and it ends above its start.
+        assert!(report.factorizations > report.iterations, "{report:?}");
+        assert!(report.lambda_final.unwrap() > 1e-9, "{report:?}");
+        // And it recovers: converged, at the optimum (the origin).
+        assert!(report.converged, "{report:?}");
+        assert!(out.get::<Point2>(Key::pose(0)).unwrap().0.amax() < 1e-4);
     }
 }

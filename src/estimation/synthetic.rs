@@ -99,42 +99,60 @@ impl Default for SyntheticParams {
 impl SyntheticParams {
     fn validate(&self) -> Result<(), EstimationError> {
         let positive = [
-            ("keyframe_spacing_m", self.keyframe_spacing_m),
-            ("altitude_m", self.altitude_m),
-            ("corridor_half_width_m", self.corridor_half_width_m),
+            (
+                "SyntheticParams.keyframe_spacing_m",
+                self.keyframe_spacing_m,
+            ),
+            ("SyntheticParams.altitude_m", self.altitude_m),
+            (
+                "SyntheticParams.corridor_half_width_m",
+                self.corridor_half_width_m,
+            ),
             ("landmark_density_per_m2", self.landmark_density_per_m2),
-            ("hfov_half_rad", self.hfov_half_rad),
-            ("vfov_half_rad", self.vfov_half_rad),
-            ("max_range_m", self.max_range_m),
-            ("odometry_sigma_per_m", self.odometry_sigma_per_m),
-            ("odometry_yaw_sigma_rad", self.odometry_yaw_sigma_rad),
-            ("range_sigma_m", self.range_sigma_m),
-            ("angle_sigma_rad", self.angle_sigma_rad),
-            ("prior_sigma", self.prior_sigma),
+            ("SyntheticParams.hfov_half_rad", self.hfov_half_rad),
+            ("SyntheticParams.vfov_half_rad", self.vfov_half_rad),
+            ("SyntheticParams.max_range_m", self.max_range_m),
+            (
+                "SyntheticParams.odometry_sigma_per_m",
+                self.odometry_sigma_per_m,
+            ),
+            (
+                "SyntheticParams.odometry_yaw_sigma_rad",
+                self.odometry_yaw_sigma_rad,
+            ),
+            ("SyntheticParams.range_sigma_m", self.range_sigma_m),
+            ("SyntheticParams.angle_sigma_rad", self.angle_sigma_rad),
+            ("SyntheticParams.prior_sigma", self.prior_sigma),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(EstimationError::Invalid(format!(
-                    "SyntheticParams.{name} must be finite and > 0, got {v}"
-                )));
+                return Err(EstimationError::InvalidParameter {
+                    name,
+                    value: v,
+                    requirement: "finite and > 0",
+                });
             }
         }
         if self.keyframes == 0 {
-            return Err(EstimationError::Invalid(
-                "SyntheticParams.keyframes must be >= 1, got 0".into(),
-            ));
+            return Err(EstimationError::InvalidParameter {
+                name: "SyntheticParams.keyframes",
+                value: 0.0,
+                requirement: ">= 1",
+            });
         }
         if self.lap_keyframes < 16 {
-            return Err(EstimationError::Invalid(format!(
-                "SyntheticParams.lap_keyframes must be >= 16, got {}",
-                self.lap_keyframes
-            )));
+            return Err(EstimationError::InvalidParameter {
+                name: "SyntheticParams.lap_keyframes",
+                value: self.lap_keyframes as f64,
+                requirement: ">= 16",
+            });
         }
         if !(self.altitude_variation_m.is_finite() && self.altitude_variation_m >= 0.0) {
-            return Err(EstimationError::Invalid(format!(
-                "SyntheticParams.altitude_variation_m must be finite and >= 0, got {}",
-                self.altitude_variation_m
-            )));
+            return Err(EstimationError::InvalidParameter {
+                name: "SyntheticParams.altitude_variation_m",
+                value: self.altitude_variation_m,
+                requirement: "finite and >= 0",
+            });
         }
         Ok(())
     }

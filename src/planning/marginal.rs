@@ -44,12 +44,11 @@ impl JointCovariance {
     ) -> Result<Self, EstimationError> {
         let layout = Layout::new(keys_and_dims);
         if covariance.nrows() != layout.dim || covariance.ncols() != layout.dim {
-            return Err(EstimationError::Invalid(format!(
-                "covariance is {}×{}, the keys need {}",
-                covariance.nrows(),
-                covariance.ncols(),
-                layout.dim
-            )));
+            return Err(EstimationError::DimensionMismatch {
+                what: "joint covariance rows and columns against its keys",
+                expected: layout.dim,
+                found: covariance.nrows().max(covariance.ncols()),
+            });
         }
         Ok(JointCovariance { layout, covariance })
     }
@@ -233,14 +232,20 @@ impl SparseInformation {
             Vec::new()
         } else {
             let a = SparseColMat::<usize, f64>::try_new_from_triplets(rest.len(), rest.len(), &sub)
-                .map_err(|e| EstimationError::Invalid(format!("sparse pattern: {e:?}")))?;
+                .map_err(|e| EstimationError::LinearAlgebra {
+                    stage: "sparse pattern",
+                    detail: Some(format!("{e:?}")),
+                })?;
             let sym = factorize_symbolic_cholesky(
                 a.symbolic(),
                 Side::Lower,
                 SymmetricOrdering::Amd,
                 CholeskySymbolicParams::default(),
             )
-            .map_err(|e| EstimationError::Invalid(format!("symbolic factorisation: {e:?}")))?;
+            .map_err(|e| EstimationError::LinearAlgebra {
+                stage: "symbolic factorisation",
+                detail: Some(format!("{e:?}")),
+            })?;
             match sym.perm() {
                 Some(p) => p.arrays().0.iter().map(|&i| rest[i]).collect(),
                 None => rest.clone(),
@@ -260,8 +265,12 @@ impl SparseInformation {
                 val: v,
             })
             .collect();
-        let a = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &trips)
-            .map_err(|e| EstimationError::Invalid(format!("sparse pattern: {e:?}")))?;
+        let a = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &trips).map_err(|e| {
+            EstimationError::LinearAlgebra {
+                stage: "sparse pattern",
+                detail: Some(format!("{e:?}")),
+            }
+        })?;
         let perm = PermRef::new_checked(&fwd, &inv, n);
         let sym = factorize_symbolic_cholesky(
             a.symbolic(),
@@ -269,7 +278,10 @@ impl SparseInformation {
             SymmetricOrdering::Custom(perm),
             CholeskySymbolicParams::default(),
         )
-        .map_err(|e| EstimationError::Invalid(format!("symbolic factorisation: {e:?}")))?;
+        .map_err(|e| EstimationError::LinearAlgebra {
+            stage: "symbolic factorisation",
+            detail: Some(format!("{e:?}")),
+        })?;
         let mut values = vec![0.0; sym.len_val()];
         let par = Par::Seq;
         let mut mem =

@@ -95,10 +95,19 @@ pub(crate) fn naive_pass(
             }
         }
         let dim = next;
-        let a = SparseColMat::<usize, f64>::try_new_from_triplets(dim, dim, &trips)
-            .map_err(|e| EstimationError::Invalid(format!("sparse pattern: {e:?}")))?;
-        let sym = SymbolicLlt::try_new(a.symbolic(), Side::Lower)
-            .map_err(|e| EstimationError::Invalid(format!("symbolic factorisation: {e:?}")))?;
+        let a =
+            SparseColMat::<usize, f64>::try_new_from_triplets(dim, dim, &trips).map_err(|e| {
+                EstimationError::LinearAlgebra {
+                    stage: "sparse pattern",
+                    detail: Some(format!("{e:?}")),
+                }
+            })?;
+        let sym = SymbolicLlt::try_new(a.symbolic(), Side::Lower).map_err(|e| {
+            EstimationError::LinearAlgebra {
+                stage: "symbolic factorisation",
+                detail: Some(format!("{e:?}")),
+            }
+        })?;
         let llt = Llt::try_new_with_symbolic(sym, a.as_ref(), Side::Lower)
             .map_err(|_| EstimationError::NotPositiveDefinite { near: None })?;
         let o = pose_off(t);

@@ -83,9 +83,12 @@ pub fn range_azimuth_elevation(
     .iter()
     .all(|v| v.is_finite())
     {
-        return Err(EstimationError::Invalid(format!(
-            "range-azimuth-elevation measurement of {landmark} from {pose} must be finite, got {measured:?}"
-        )));
+        return Err(EstimationError::BadMeasurement {
+            kind: "range-azimuth-elevation",
+            pose,
+            landmark,
+            problem: "not finite",
+        });
     }
     NoiseModelFactor::new(
         RangeAzimuthElevation::new(pose, landmark, measured, camera),
@@ -123,9 +126,12 @@ pub fn bearing_range_2d(
     noise: NoiseModel,
 ) -> Result<NoiseModelFactor<BearingRange2D>, EstimationError> {
     if !(bearing_rad.is_finite() && range_m.is_finite()) {
-        return Err(EstimationError::Invalid(format!(
-            "bearing-range measurement of {landmark} from {pose} must be finite, got bearing {bearing_rad}, range {range_m}"
-        )));
+        return Err(EstimationError::BadMeasurement {
+            kind: "bearing-range",
+            pose,
+            landmark,
+            problem: "bearing or range not finite",
+        });
     }
     NoiseModelFactor::new(
         BearingRange2D::new(pose, landmark, bearing_rad, range_m),
@@ -143,9 +149,12 @@ pub fn bearing_range_3d(
     noise: NoiseModel,
 ) -> Result<NoiseModelFactor<BearingRange3D>, EstimationError> {
     if !range_m.is_finite() {
-        return Err(EstimationError::Invalid(format!(
-            "bearing-range measurement of {landmark} from {pose} must have a finite range, got {range_m}"
-        )));
+        return Err(EstimationError::BadMeasurement {
+            kind: "bearing-range",
+            pose,
+            landmark,
+            problem: "range not finite",
+        });
     }
     NoiseModelFactor::new(BearingRange3D::new(pose, landmark, bearing, range_m), noise)
 }

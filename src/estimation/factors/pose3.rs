@@ -94,10 +94,11 @@ impl BearingRange3D {
         landmark: Key,
         m_body: &Vector3<f64>,
     ) -> Result<Self, EstimationError> {
-        let bearing = Unit3::from_point(m_body).ok_or_else(|| {
-            EstimationError::Invalid(format!(
-                "bearing-range measurement of {landmark} from {pose}: point {m_body:?} has no direction"
-            ))
+        let bearing = Unit3::from_point(m_body).ok_or(EstimationError::BadMeasurement {
+            kind: "bearing-range",
+            pose,
+            landmark,
+            problem: "the measured point has no direction (zero or not finite)",
         })?;
         Ok(BearingRange3D::new(pose, landmark, bearing, m_body.norm()))
     }
@@ -171,8 +172,10 @@ pub fn bearing_range_covariance_from_point(
     m_body: &Vector3<f64>,
     sigma_p: &Matrix3<f64>,
 ) -> Result<Matrix3<f64>, EstimationError> {
-    let u = Unit3::from_point(m_body).ok_or_else(|| {
-        EstimationError::Invalid(format!("measured point {m_body:?} has no direction"))
+    let u = Unit3::from_point(m_body).ok_or(EstimationError::InvalidParameter {
+        name: "m_body (norm)",
+        value: m_body.norm(),
+        requirement: "finite and > 0 (a point with a direction)",
     })?;
     let norm = m_body.norm();
     let b = u.basis();
@@ -192,10 +195,8 @@ pub fn bearing_range_noise_from_point_information(
 ) -> Result<NoiseModel, EstimationError> {
     let sigma_p = information
         .cholesky()
-        .ok_or_else(|| {
-            EstimationError::Invalid(format!(
-                "point information {information:?} is not positive definite"
-            ))
+        .ok_or(EstimationError::NotPositiveDefiniteInput {
+            what: "point information matrix",
         })?
         .inverse();
     let s = bearing_range_covariance_from_point(m_body, &sigma_p)?;

@@ -71,6 +71,9 @@ pub(crate) struct LocalReport {
     pub region_variables: usize,
     /// [`LocalEngine::settle`] only: whether Gauss-Newton converged (rather than stalled).
     pub converged: bool,
+    /// [`LocalEngine::settle`] only: it stopped at its iteration budget, neither converged
+    /// nor stalled (a slice of a settle: the next slice goes on from here).
+    pub exhausted: bool,
 }
 
 /// The gradient left on a variable outside the regions solved so far.
@@ -137,6 +140,10 @@ const GROW_HOPS: usize = 4;
 /// A point's factors are summarised once it has this many (fewer cost more to bookkeep than
 /// they save).
 const SUMMARY_MIN_FACTORS: usize = 16;
+
+/// `ring_factors` and `ring_window` cut the rings only of variables with at least this many
+/// factors (landmarks re-observed lap after lap; not poses, whose factors are their path).
+const RING_LIMIT_MIN_FACTORS: usize = 16;
 
 /// Extra rounds an update may spend relinearising pinned points that moved far.
 const MAX_REPEATS: usize = 2;
@@ -332,6 +339,8 @@ struct RoundReport {
     /// The last Gauss-Newton step's predicted decrease was within the tolerance (not a stall:
     /// a failed line search or the iteration limit).
     converged: bool,
+    /// Gauss-Newton stopped at `max_iterations`, still making progress.
+    exhausted: bool,
     /// A pinned point moved past the relinearisation threshold: the region wants another
     /// round, which relinearises it.
     pinned_past_threshold: bool,
@@ -638,12 +647,20 @@ impl LocalEngine {
         'rings: for _ in 0..hops {
             let mut next = Vec::new();
             for &v in &frontier {
-                for &f in self.vars[v as usize]
-                    .factors
+                let factors = &self.vars[v as usize].factors;
+                // Only a variable with many factors (a landmark seen on many passes) has its
+                // ring cut: a pose's few factors are its own path, and cutting them would stop
+                // a loop closure's region from following the loop.
+                let (take, from) = if factors.len() >= RING_LIMIT_MIN_FACTORS {
+                    (ring_factors, oldest)
+                } else {
+                    (usize::MAX, 0)
+                };
+                for &f in factors
                     .iter()
                     .rev()
-                    .take(ring_factors)
-                    .take_while(|&&f| f as usize >= oldest)
+                    .take(take)
+                    .take_while(|&&f| f as usize >= from)
                 {
                     for &n in &self.factor_vars[f as usize] {
                         if region.len() >= limit {
@@ -665,7 +682,8 @@ impl LocalEngine {
     }
 
     /// Re-optimises after factors `first_new..` and the variables `new_keys` were added.
-    /// `chi2_total` is the whole graph's chi2 at the warm start (it scales the tolerance).
+    /// `chi2_total` is the whole graph's chi2 at the warm start (it scales the tolerance),
+    /// `new_chi2` the new factors' share of it (it tells a routine update from a surprise).
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn optimize(
         &mut self,
@@ -675,6 +693,7 @@ impl LocalEngine {
         first_new: usize,
         new_keys: &[Key],
         chi2_total: f64,
+        new_chi2: f64,
         undo: &mut Undo,
     ) -> Result<LocalReport, EstimationError> {
         let mut seeds: Vec<u32> = Vec::new();
@@ -715,11 +734,18 @@ impl LocalEngine {
                 .collect();
             self.expand(&top, 0, usize::MAX, ring, oldest, region_epoch, &mut region);
         }
+        let new_dim: usize = factors[first_new..].iter().map(|f| f.dim()).sum();
+        let surprise = new_chi2 > params.surprise_chi2_per_dim * new_dim as f64
+            && self.reobserves_landmark(first_new, factors.len(), new_keys);
+        let decrease_tolerance = match params.routine_decrease_tolerance {
+            Some(loose) if !surprise => loose,
+            _ => params.decrease_tolerance,
+        };
         let mut report = LocalReport::default();
         let mut fresh_from = first_new;
         let mut repeats = 0;
         loop {
-            let tolerance = params.decrease_tolerance * (chi2_total + report.chi2_delta).max(1e-12);
+            let tolerance = decrease_tolerance * (chi2_total + report.chi2_delta).max(1e-12);
             region.sort_unstable();
             let round = self.solve_region(
                 params,
@@ -783,6 +809,18 @@ impl LocalEngine {
         }
     }
 
+    /// Whether factors `from..to` reach a point variable (a landmark) that is not among
+    /// `new_keys`, i.e. that an earlier update added.
+    fn reobserves_landmark(&self, from: usize, to: usize, new_keys: &[Key]) -> bool {
+        (from..to).any(|f| {
+            self.factor_vars[f].iter().any(|&v| {
+                let var = &self.vars[v as usize];
+                matches!(var.theta, Variable::Point2(_) | Variable::Point3(_))
+                    && !new_keys.contains(&var.key)
+            })
+        })
+    }
+
     /// Up to `n` pending variables outside the region marked `epoch` with their remainders,
     /// largest first (ties by index, so the order is deterministic).
     fn largest_pending(&self, n: usize, epoch: u32) -> Vec<(f64, u32)> {
@@ -798,7 +836,9 @@ impl LocalEngine {
     }
 
     /// Gauss-Newton on every variable at once until a step would lower chi2 by less than
-    /// `relative_tolerance · chi2_total`; clears every pending remainder.
+    /// `relative_tolerance · chi2_total`, at most `max_iterations` iterations; clears every
+    /// pending remainder.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn settle(
         &mut self,
         params: &SmootherParams,
@@ -806,6 +846,7 @@ impl LocalEngine {
         values: &mut Values,
         chi2_total: f64,
         relative_tolerance: f64,
+        max_iterations: usize,
         undo: &mut Undo,
     ) -> Result<LocalReport, EstimationError> {
         let epoch = self.next_epoch();
@@ -822,8 +863,9 @@ impl LocalEngine {
         let strict = SmootherParams {
             relinearize_threshold: params
                 .relinearize_threshold
-                .min(SmootherParams::default().relinearize_threshold),
+                .min(super::EXACT_RELINEARIZE_THRESHOLD),
             lazy_relinearization: false,
+            max_iterations: max_iterations.max(1),
             ..params.clone()
         };
         let round = self.solve_region(
@@ -842,6 +884,7 @@ impl LocalEngine {
         report.chi2_delta = round.chi2_delta;
         report.region_variables = region.len();
         report.converged = round.converged;
+        report.exhausted = round.exhausted;
         Ok(report)
     }
 
@@ -1337,6 +1380,7 @@ impl LocalEngine {
             relinearized: 0,
             chi2_delta: 0.0,
             converged: false,
+            exhausted: false,
             pinned_past_threshold: false,
         };
         // Variables that lazy rounds left further than this round's threshold from their
@@ -1405,6 +1449,9 @@ impl LocalEngine {
         self.assemble(&mut ne, &system, &round, false)?;
         self.assemble_summaries(&mut ne, &system, &round, &slot_block, false);
         let mut factored = false;
+        // The line search failed or chi2 stopped moving (as opposed to running out of
+        // iterations while still descending).
+        let mut stalled = false;
         while report.iterations < params.max_iterations {
             if !factored {
                 system.cholesky.factorize(&system.pattern, &ne.h, None)?;
@@ -1472,6 +1519,7 @@ impl LocalEngine {
                     round.offset[slot] = self.offset_of(round.touched[slot], values)?;
                 }
                 self.update_model(&mut round);
+                stalled = true;
                 break;
             };
             let decrease = chi2 - c;
@@ -1481,9 +1529,11 @@ impl LocalEngine {
             self.assemble_summaries(&mut ne, &system, &round, &slot_block, relinearized == 0);
             factored = factored && relinearized == 0;
             if decrease.abs() <= params.relative_chi2_tolerance * chi2.max(1e-300) {
+                stalled = true;
                 break;
             }
         }
+        report.exhausted = !report.converged && !stalled;
         // Exact at the end of the round: relinearise whatever moved more than a hair (if
         // nothing was, the model residuals of the last step are current).
         let at_end = self.relinearize_moved(factors, values, &mut round, exact_threshold, undo)?;

@@ -1,30 +1,68 @@
-//! The online smoother: `Smoother::update`, warm-started, staying at the batch optimum.
+//! The online smoother: `Smoother::update`, warm-started, with `Smoother::settle` (whole, or
+//! in slices) to reach the batch optimum.
 //!
-//! By default every update adds factors and values, then iterates until the step is below
-//! tolerance, so after every update the estimate is the batch optimum of the graph so far (not an
-//! approximation of it, as iSAM2 with its defaults is). What differs between the engines is
-//! how much of the linear system each iteration rebuilds:
+//! **Engines.** What differs between them is how much of the linear system each iteration
+//! rebuilds:
 //! - [`Engine::Refactor`]: relinearise every factor and refactorise the whole system with faer's
 //!   sparse Cholesky each iteration (the symbolic analysis is reused while the pattern holds).
 //!   Simple and exact; linear in the graph per update. The reference the fast engine is tested
 //!   against.
 //! - [`Engine::Local`] (default): Gauss-Newton on the region the update disturbs, grown until
-//!   the gradient outside it is negligible (see `local.rs`); per-update work follows the size of
-//!   the disturbance, not of the graph.
+//!   the chi2 decrease still available outside it (bookkept per variable) is below a tolerance
+//!   (see `local.rs`); per-update work follows the size of the disturbance, not of the graph.
 //!
-//! **Bounded updates.** With a looser `decrease_tolerance` or a `max_region_variables` budget the
-//! local engine stops early and bookkeeps what it leaves (`UpdateReport::remainder_chi2`);
-//! [`Smoother::settle`] then solves the whole graph to the batch optimum when the caller needs it
-//! (the optimum of the estimate's basin: on a dead-reckoned graph with long loops, such as Victoria
-//! Park, loose enough updates can leave the basin exact ones stay in). Faster per update, at a
-//! measured distance from the optimum in between (`bench smoother`).
-//! `lazy_relinearization` (with a threshold like iSAM2's 0.1) goes further the same way, and with
-//! it landmarks keep summaries of their observations; `ring_factors` and `ring_window` keep a
-//! revisit's region to this pass's observers. Together they keep an update's cost flat lap
-//! after lap (the README's table).
+//! **The default** ([`SmootherParams::default`]), what `solve --incremental`, `bench smoother`
+//! and the daemon use without flags, is one set of settings for every input, which chooses per
+//! update from what it sees:
+//! - *Tolerance by what the update observes.* An update whose new factors reach a landmark
+//!   that an earlier update added (a re-observation) solves until the remainder is 1e-6 of
+//!   chi2; one that adds only poses and pose factors (odometry, pose-to-pose loop closures)
+//!   stops at 1e-3. Loose pose-graph corrections stay in the optimum's basin and the closing
+//!   settle removes them (every pose graph measured, generated ones of other seeds and sizes
+//!   included); a dead-reckoned path that closes its loop through landmarks does not (Victoria
+//!   Park at 1e-4 ends in a local minimum at 13,464 against the optimum's 4,678), so those
+//!   updates stay tight.
+//! - *Rings cut only at much-observed variables.* An update's region grows by rings of
+//!   neighbours; at a variable with 16 or more factors (a landmark seen on many passes) a ring
+//!   follows only its newest 20 factors of the last 20 updates, so a revisit re-solves this
+//!   pass, not every lap. A pose's rings are never cut, so a loop closure's region follows the
+//!   loop.
+//! - Lazy relinearisation past 0.1 (iSAM2's rule), with landmark summaries (`local.rs`).
 //!
-//! A failed update (singular system, bad input) returns the error and leaves the smoother exactly
-//! as it was before the call.
+//! [`SmootherParams::exact`] is the other end: the estimate is the batch optimum after every
+//! update, at a cost that grows with every loop. [`SmootherParams::online_flight`] is the
+//! default with the tight tolerance for every update.
+//!
+//! **Between settles** the estimate is within a bookkept remainder of the optimum
+//! (`UpdateReport::remainder_chi2`, a block-diagonal estimate that can underestimate a
+//! loop-wide mode). [`Smoother::settle`] runs whole-graph Gauss-Newton to the optimum of the
+//! estimate's basin. **Anytime settle:** [`Smoother::settle_slice`]`(n)` runs at most `n`
+//! whole-graph iterations and returns a [`SettleProgress`] whose `done` says whether the
+//! optimum is reached; call it between other work (updates may come in between) until done,
+//! and the slices together end where one `settle` ends. [`Smoother::settle_until`] takes a
+//! caller's `keep_going` closure instead (for a deadline on the caller's clock: the smoother
+//! reads none). A daemon that must plan on the optimum without stopping its link:
+//!
+//! ```
+//! # use sightline::estimation::smoother::{Smoother, SmootherParams};
+//! # let mut smoother = Smoother::new(SmootherParams::default());
+//! # let mut link_has_work = || false;
+//! loop {
+//!     if smoother.settle_slice(1)?.done {
+//!         break; // plan on smoother.estimate() and smoother.marginals()
+//!     }
+//!     if link_has_work() {
+//!         // serve the link; a `smoother.update(..)` here is fine, the next slice goes on
+//!     }
+//! }
+//! # Ok::<(), sightline::estimation::EstimationError>(())
+//! ```
+//!
+//! A slice costs one whole-graph factorisation per iteration (about 20–60 ms at 5,000
+//! keyframes of the online flight): the work budget is iterations, not time.
+//!
+//! A failed update, settle or slice (singular system, bad input) returns the error and leaves
+//! the smoother exactly as it was before the call.
 
 pub mod bench;
 mod local;
@@ -99,6 +137,18 @@ pub struct SmootherParams {
     /// arithmetic differs, not the bookkeeping: the observers' gradients are still updated
     /// (`J_poseᵀ J_landmark Δ` each), and a settle dissolves every summary. `true` (default).
     pub landmark_summaries: bool,
+    /// [`Engine::Local`]: the tolerance of a routine update, one that needs no tight solve to
+    /// stay in the optimum's basin: it adds only poses and pose factors (odometry, pose loop
+    /// closures), or its new factors are not surprising (chi2 at the warm start at most
+    /// `surprise_chi2_per_dim` per residual component). An update that re-observes a landmark
+    /// (a point variable an earlier update added) with a surprising error, as a dead-reckoned
+    /// path closing its loop through the landmarks it mapped does, gets `decrease_tolerance`.
+    /// `None`: `decrease_tolerance` for every update.
+    pub routine_decrease_tolerance: Option<f64>,
+    /// [`Engine::Local`] with `routine_decrease_tolerance`: the new factors' chi2 at the warm
+    /// start, per residual component, above which a landmark re-observation is a surprise
+    /// (a loop closed after drift) and solved to `decrease_tolerance`.
+    pub surprise_chi2_per_dim: f64,
     /// [`Engine::Local`]: bounded updates. `Some(n)`: an update re-solves at most about `n`
     /// variables (the new ones and their neighbours first, then the largest remainders), and
     /// whatever is left outside stays bookkept as pending until a later update reaches it or
@@ -108,7 +158,33 @@ pub struct SmootherParams {
 }
 
 impl Default for SmootherParams {
+    /// The one default, for flights and for graph files alike: bounded updates that choose
+    /// their tolerance from what they see (1e-6 of chi2 when an update re-observes a landmark,
+    /// 1e-3 when it adds only poses and pose factors), lazy relinearisation past 0.1 (iSAM2's
+    /// threshold) with landmark summaries, and rings that follow a much-observed landmark's
+    /// newest 20 factors from the last 20 updates (a pose's rings are never cut). Between
+    /// updates the estimate sits within a bookkept remainder of the optimum;
+    /// [`Smoother::settle`] (or its slices, [`Smoother::settle_slice`]) ends at the optimum.
+    /// [`SmootherParams::exact`] is the optimum after every update instead.
     fn default() -> Self {
+        SmootherParams {
+            decrease_tolerance: 1e-6,
+            routine_decrease_tolerance: Some(1e-3),
+            surprise_chi2_per_dim: 9.0,
+            relinearize_threshold: 0.1,
+            lazy_relinearization: true,
+            ring_factors: Some(20),
+            ring_window: Some(20),
+            ..SmootherParams::exact()
+        }
+    }
+}
+
+impl SmootherParams {
+    /// Exact updates: every update iterates until the remainder is below 1e-9 of chi2 and
+    /// relinearises whatever moved, so after each update the estimate is the batch optimum of
+    /// the graph so far. Costs most where loops close often (every update then bends them).
+    pub fn exact() -> Self {
         SmootherParams {
             max_iterations: 30,
             step_tolerance: 1e-6,
@@ -116,7 +192,9 @@ impl Default for SmootherParams {
             engine: Engine::Local,
             local_hops: 1,
             decrease_tolerance: 1e-9,
-            relinearize_threshold: 1e-4,
+            routine_decrease_tolerance: None,
+            surprise_chi2_per_dim: 9.0,
+            relinearize_threshold: EXACT_RELINEARIZE_THRESHOLD,
             lazy_relinearization: false,
             ring_factors: None,
             ring_window: None,
@@ -124,32 +202,26 @@ impl Default for SmootherParams {
             max_region_variables: None,
         }
     }
-}
 
-impl SmootherParams {
     /// Whether updates keep landmark summaries: asked for, and only with lazy relinearisation.
     pub fn landmark_summaries_active(&self) -> bool {
         self.lazy_relinearization && self.landmark_summaries
     }
 
-    /// Settings for long flights that revisit their path: bounded updates (`decrease_tolerance`
-    /// 1e-6), lazy relinearisation past 0.1 with landmark summaries, and rings through each
-    /// variable's newest 20 factors from the last 20 updates. Updates then cost about what a
-    /// first pass's do, lap after lap, and leave a bookkept remainder (about 1e-3 of chi2 at
-    /// most on the benchmark flight) that [`Smoother::settle`] removes when the optimum itself
-    /// is needed. The default is exact updates instead.
+    /// The settings of the online benchmark before the default chose its tolerance per
+    /// update: the default's, with `decrease_tolerance` 1e-6 for every update (pose-only ones
+    /// included).
     pub fn online_flight() -> Self {
         SmootherParams {
-            decrease_tolerance: 1e-6,
-            relinearize_threshold: 0.1,
-            lazy_relinearization: true,
-            ring_factors: Some(20),
-            ring_window: Some(20),
-            landmark_summaries: true,
+            routine_decrease_tolerance: None,
             ..SmootherParams::default()
         }
     }
 }
+
+/// The relinearisation threshold of exact updates and of [`Smoother::settle`] (tangent ∞-norm):
+/// a factor whose variables moved less keeps its linearisation within a Gauss-Newton round.
+pub const EXACT_RELINEARIZE_THRESHOLD: f64 = 1e-4;
 
 /// What one `update` did. The smoother reads no clock: the caller times `update`.
 #[derive(Clone, Debug, PartialEq)]
@@ -172,6 +244,20 @@ pub struct UpdateReport {
     /// variables; 0 for [`Engine::Refactor`]). A block-diagonal estimate: it can underestimate a
     /// loop-wide mode, so [`Smoother::settle`] is the way to be sure.
     pub remainder_chi2: f64,
+}
+
+/// What a slice of an anytime settle ([`Smoother::settle_slice`], [`Smoother::settle_until`])
+/// did, and whether the settle is finished.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SettleProgress {
+    /// The estimate is at the optimum to [`SETTLE_TOLERANCE`]: nothing is left to settle
+    /// (until the next update).
+    pub done: bool,
+    /// Slices this progress covers (1 for `settle_slice`).
+    pub slices: usize,
+    /// The slices' work: iterations, chi2 before the first and after the last, and what is
+    /// still bookkept as pending.
+    pub report: UpdateReport,
 }
 
 /// Position of each variable in the stacked tangent vector.
@@ -241,9 +327,7 @@ impl Smoother {
     ) -> Result<UpdateReport, EstimationError> {
         for (k, _) in new_values.iter() {
             if self.values.contains(k) {
-                return Err(EstimationError::Invalid(format!(
-                    "update: new value for {k}, which already has a value"
-                )));
+                return Err(EstimationError::AlreadyHasValue(k));
             }
         }
         for f in &new_factors {
@@ -294,10 +378,10 @@ impl Smoother {
         n_old: usize,
         new_keys: &[Key],
     ) -> Result<UpdateReport, EstimationError> {
-        let chi2_before = self.chi2
-            + self
-                .local
-                .add_factors(&self.factors, n_old, new_keys, &self.values)?;
+        let new_chi2 = self
+            .local
+            .add_factors(&self.factors, n_old, new_keys, &self.values)?;
+        let chi2_before = self.chi2 + new_chi2;
         let mut undo = local::Undo::default();
         match self.local.optimize(
             &self.params,
@@ -306,6 +390,7 @@ impl Smoother {
             n_old,
             new_keys,
             chi2_before,
+            new_chi2,
             &mut undo,
         ) {
             Ok(r) => Ok(self.local_report(&r, chi2_before)),
@@ -321,27 +406,95 @@ impl Smoother {
 
     /// Gauss-Newton on the whole graph until the step's predicted chi2 decrease is at most
     /// [`SETTLE_TOLERANCE`] of chi2 (Levenberg-Marquardt if Gauss-Newton stalls): the batch
-    /// optimum of the current estimate's basin, whatever bounded updates left pending. Updates
-    /// loose enough to leave that basin (lazy relinearisation or short rings at a tolerance of
-    /// 1e-4 on Victoria Park) end elsewhere than exact updates would. After exact updates there
-    /// is little left to do. On error the smoother is left as it was.
+    /// optimum of the current estimate's basin, whatever bounded updates left pending. After
+    /// exact updates there is little left to do. On error the smoother is left as it was. To
+    /// settle without stopping for the whole of it, see [`Smoother::settle_slice`].
     pub fn settle(&mut self) -> Result<UpdateReport, EstimationError> {
+        Ok(self.settle_with(self.params.max_iterations, true)?.report)
+    }
+
+    /// One slice of an anytime settle: at most `max_iterations` whole-graph Gauss-Newton
+    /// iterations (each one relinearisation of the factors whose variables moved and one
+    /// factorisation of the whole graph), then back to the caller. Call it again (updates may
+    /// come in between) until [`SettleProgress::done`]: the slices together end where one
+    /// [`Smoother::settle`] ends, the optimum to [`SETTLE_TOLERANCE`]. Pure: the budget is
+    /// work, not time; [`Smoother::settle_until`] takes a caller's clock instead.
+    ///
+    /// A slice learns that the settle is done from the step it computes first (one
+    /// factorisation), so the last slice costs one iteration's factorisation. If Gauss-Newton
+    /// stalls short of the tolerance (far from the optimum a line search can fail), that
+    /// slice finishes with a whole-graph Levenberg-Marquardt solve, unsliced. On error the
+    /// smoother is left as it was before the slice.
+    ///
+    /// ```
+    /// # use sightline::estimation::smoother::{Smoother, SmootherParams};
+    /// # let mut smoother = Smoother::new(SmootherParams::default());
+    /// // Between two messages of the link, one iteration at a time:
+    /// loop {
+    ///     let progress = smoother.settle_slice(1)?;
+    ///     if progress.done {
+    ///         break;
+    ///     }
+    ///     // ... serve the link, or feed `smoother.update(..)` ...
+    /// }
+    /// # Ok::<(), sightline::estimation::EstimationError>(())
+    /// ```
+    pub fn settle_slice(
+        &mut self,
+        max_iterations: usize,
+    ) -> Result<SettleProgress, EstimationError> {
+        self.settle_with(max_iterations.max(1), false)
+    }
+
+    /// Settle slices of one iteration each while `keep_going()` says so (a deadline the caller
+    /// checks against its own clock: `|| clock.now() < deadline`), at least one; returns the
+    /// progress of all of them together. The smoother reads no clock itself.
+    pub fn settle_until(
+        &mut self,
+        mut keep_going: impl FnMut() -> bool,
+    ) -> Result<SettleProgress, EstimationError> {
+        let mut total = self.settle_slice(1)?;
+        while !total.done && keep_going() {
+            let next = self.settle_slice(1)?;
+            total.done = next.done;
+            total.slices += 1;
+            total.report.iterations += next.report.iterations;
+            total.report.relinearized_factors += next.report.relinearized_factors;
+            total.report.reeliminated_variables += next.report.reeliminated_variables;
+            total.report.chi2_after = next.report.chi2_after;
+            total.report.remainder_chi2 = next.report.remainder_chi2;
+            total.report.variables = next.report.variables;
+            total.report.factors = next.report.factors;
+        }
+        Ok(total)
+    }
+
+    /// A settle of at most `max_iterations` Gauss-Newton iterations; with `finish`, running
+    /// out of them counts as a stall (Levenberg-Marquardt finishes the job).
+    fn settle_with(
+        &mut self,
+        max_iterations: usize,
+        finish: bool,
+    ) -> Result<SettleProgress, EstimationError> {
         let chi2_before = self.chi2;
-        let report = match self.params.engine {
-            Engine::Refactor => UpdateReport {
-                iterations: 0,
-                chi2_before,
-                chi2_after: chi2_before,
-                variables: self.values.len(),
-                factors: self.factors.len(),
-                relinearized_factors: 0,
-                reeliminated_variables: 0,
-                remainder_chi2: 0.0,
-            },
+        let (report, done) = match self.params.engine {
+            Engine::Refactor => (
+                UpdateReport {
+                    iterations: 0,
+                    chi2_before,
+                    chi2_after: chi2_before,
+                    variables: self.values.len(),
+                    factors: self.factors.len(),
+                    relinearized_factors: 0,
+                    reeliminated_variables: 0,
+                    remainder_chi2: 0.0,
+                },
+                true,
+            ),
             Engine::Local => {
                 let mut undo = local::Undo::default();
-                match self.settle_local(chi2_before, &mut undo) {
-                    Ok(report) => report,
+                match self.settle_local(chi2_before, max_iterations, finish, &mut undo) {
+                    Ok(out) => out,
                     Err(e) => {
                         for (k, v) in std::mem::take(&mut undo.values) {
                             self.values.insert_variable(k, v);
@@ -353,7 +506,11 @@ impl Smoother {
             }
         };
         self.chi2 = report.chi2_after;
-        Ok(report)
+        Ok(SettleProgress {
+            done,
+            slices: 1,
+            report,
+        })
     }
 
     /// The report of a local-engine run that started at `chi2_before`.
@@ -370,26 +527,33 @@ impl Smoother {
         }
     }
 
-    /// [`Self::settle`] on the local engine: one whole-graph Gauss-Newton round, and if that
-    /// stalls short of the tolerance (far from the optimum its line search can fail), a
-    /// safeguard: Levenberg-Marquardt on the whole graph from there, after which every factor is
-    /// relinearised at its result.
+    /// [`Self::settle_with`] on the local engine: one whole-graph Gauss-Newton round of at
+    /// most `max_iterations`, and if that stalls short of the tolerance (far from the optimum
+    /// its line search can fail), a safeguard: Levenberg-Marquardt on the whole graph from
+    /// there, after which every factor is relinearised at its result. Returns the report and
+    /// whether the settle is done (false only when the budget ran out and not `finish`).
     fn settle_local(
         &mut self,
         chi2_before: f64,
+        max_iterations: usize,
+        finish: bool,
         undo: &mut local::Undo,
-    ) -> Result<UpdateReport, EstimationError> {
+    ) -> Result<(UpdateReport, bool), EstimationError> {
         let r = self.local.settle(
             &self.params,
             &self.factors,
             &mut self.values,
             chi2_before,
             SETTLE_TOLERANCE,
+            max_iterations,
             undo,
         )?;
         let mut report = self.local_report(&r, chi2_before);
         if r.converged || self.factors.is_empty() {
-            return Ok(report);
+            return Ok((report, true));
+        }
+        if r.exhausted && !finish {
+            return Ok((report, false));
         }
         for (k, v) in self.values.iter() {
             undo.values.entry(k).or_insert_with(|| v.clone());
@@ -406,7 +570,7 @@ impl Smoother {
         report.chi2_after = self.local.resync(&self.factors, &self.values, undo)?;
         report.iterations += lm.iterations;
         report.relinearized_factors += self.factors.len();
-        Ok(report)
+        Ok((report, true))
     }
 
     /// The current estimate.

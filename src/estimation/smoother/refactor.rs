@@ -103,8 +103,12 @@ pub(crate) fn assemble_subset(
             }
         }
     }
-    let h = SparseColMat::try_new_from_triplets(layout.dim, layout.dim, &trip)
-        .map_err(|_| EstimationError::Invalid("could not assemble the normal equations".into()))?;
+    let h = SparseColMat::try_new_from_triplets(layout.dim, layout.dim, &trip).map_err(|e| {
+        EstimationError::LinearAlgebra {
+            stage: "assembling the normal equations",
+            detail: Some(format!("{e:?}")),
+        }
+    })?;
     Ok(Normal { h, g })
 }
 
@@ -137,7 +141,10 @@ impl RefactorEngine {
                 SymmetricOrdering::Amd,
                 Default::default(),
             )
-            .map_err(|_| EstimationError::Invalid("symbolic Cholesky analysis failed".into()))?;
+            .map_err(|e| EstimationError::LinearAlgebra {
+                stage: "symbolic Cholesky",
+                detail: Some(format!("{e:?}")),
+            })?;
             self.symbolic = Some((sym.col_ptr().to_vec(), sym.row_idx().to_vec(), Arc::new(s)));
         }
         let symbolic = self

@@ -1,3 +1,5 @@
+use std::collections::BTreeSet;
+
 use nalgebra::{DMatrix, DVector};
 
 use super::*;
@@ -125,7 +127,7 @@ fn check_matches_batch_every_step(params: SmootherParams) -> usize {
 fn engine_params(engine: Engine) -> SmootherParams {
     SmootherParams {
         engine,
-        ..SmootherParams::default()
+        ..SmootherParams::exact()
     }
 }
 
@@ -245,9 +247,9 @@ fn local_engine_matches_dense_batch_after_every_step() {
 fn local_engine_with_short_rings_matches_dense_batch_after_every_step() {
     let short = check_matches_batch_every_step(SmootherParams {
         ring_factors: Some(2),
-        ..SmootherParams::default()
+        ..SmootherParams::exact()
     });
-    let full = check_matches_batch_every_step(SmootherParams::default());
+    let full = check_matches_batch_every_step(SmootherParams::exact());
     assert!(
         short < full,
         "re-solved: short rings {short}, full rings {full}"
@@ -277,7 +279,7 @@ fn lazy_params(decrease_tolerance: f64) -> SmootherParams {
         decrease_tolerance,
         relinearize_threshold: 0.1,
         lazy_relinearization: true,
-        ..SmootherParams::default()
+        ..SmootherParams::exact()
     }
 }
 
@@ -337,7 +339,7 @@ fn landmark_summaries_change_the_arithmetic_not_the_outcome() {
 fn local_engine_with_a_ring_window_matches_dense_batch_after_every_step() {
     check_matches_batch_every_step(SmootherParams {
         ring_window: Some(2),
-        ..SmootherParams::default()
+        ..SmootherParams::exact()
     });
 }
 
@@ -399,7 +401,7 @@ fn online_run_reports_its_distance_from_the_batch_optimum() {
         tick += 0.5;
         tick
     };
-    let run = bench::run_online(&params, SmootherParams::default(), &[25, 70], &mut clock).unwrap();
+    let run = bench::run_online(&params, SmootherParams::exact(), &[25, 70], &mut clock).unwrap();
     // The injected clock is read once before and once after every update.
     assert_eq!(run.step_s.len(), 70);
     assert!(run.step_s.iter().all(|s| *s == 0.5));
@@ -445,11 +447,17 @@ fn detached_marginals_match_the_smoothers_own() {
 fn bounded_updates_stay_small_and_settle_reaches_the_batch_optimum() {
     let seq = OnlineSequence::generate(&small_params(70)).unwrap();
     let cap = 12;
+    let unbounded_params = SmootherParams {
+        decrease_tolerance: 1e-12,
+        ..SmootherParams::exact()
+    };
     let mut s = Smoother::new(SmootherParams {
         max_region_variables: Some(cap),
-        decrease_tolerance: 1e-12,
-        ..SmootherParams::default()
+        ..unbounded_params.clone()
     });
+    // The same updates without the budget, to show the bound binds.
+    let mut unbounded = Smoother::new(unbounded_params);
+    let mut bound_binds = false;
     let mut all: Vec<Box<dyn Factor>> = Vec::new();
     let mut start = Values::new();
     let mut left_pending = false;
@@ -458,18 +466,25 @@ fn bounded_updates_stay_small_and_settle_reaches_the_batch_optimum() {
         for (k, v) in init.iter() {
             start.insert_variable(k, v.clone());
         }
-        let new_vars = init.len();
+        // Seeds (the new variables and those the new factors touch) always join; beyond them
+        // a round stays within the budget, and a region that reached it is not grown again.
+        let mut seeds: BTreeSet<Key> = init.keys().collect();
+        for f in step.factors() {
+            seeds.extend(f.keys().iter().copied());
+        }
+        let per_round = cap.max(seeds.len());
+        let unbounded_init = step.initial_values_from(unbounded.estimate(), &seq.camera);
         all.extend(step.factors());
         let report = s.update(step.factors(), init).unwrap();
-        // Seeds (the new variables and those the new factors touch) always join; beyond them
-        // a round stays within the budget, and there are at most a few rounds.
-        let seeds = new_vars + 2 + report.factors.min(20);
+        let free = unbounded.update(step.factors(), unbounded_init).unwrap();
         assert!(
-            report.reeliminated_variables <= 4 * (cap + seeds),
-            "step {}: {} variables re-solved with a budget of {cap}",
+            report.reeliminated_variables <= 2 * per_round,
+            "step {}: {} variables re-solved with a budget of {cap} and {} seeds",
             step.index,
-            report.reeliminated_variables
+            report.reeliminated_variables,
+            seeds.len()
         );
+        bound_binds |= free.reeliminated_variables > 2 * per_round;
         left_pending |= report.remainder_chi2 > 1e-12 * report.chi2_after;
         // The reported chi2 is still that of the factors at the estimate.
         let exact = total_chi2(&all, s.estimate()).unwrap();
@@ -478,6 +493,10 @@ fn bounded_updates_stay_small_and_settle_reaches_the_batch_optimum() {
     assert!(
         left_pending,
         "a budget this small must leave remainders pending"
+    );
+    assert!(
+        bound_binds,
+        "without the budget some update must re-solve more than the bound allows"
     );
     let (_, batch_chi2) = dense_batch(&all, &start);
     let before = s.chi2();
@@ -510,7 +529,7 @@ fn lazy_relinearization_relinearizes_less_and_settles_at_the_batch_optimum() {
         let mut s = Smoother::new(SmootherParams {
             relinearize_threshold: if lazy { 0.1 } else { 1e-4 },
             lazy_relinearization: lazy,
-            ..SmootherParams::default()
+            ..SmootherParams::exact()
         });
         let mut relinearized = 0;
         for step in &seq.steps {
@@ -563,7 +582,7 @@ fn settle_falls_back_to_levenberg_marquardt_when_gauss_newton_stops_short() {
         max_iterations: 1,
         decrease_tolerance: 1e-3,
         max_region_variables: Some(10),
-        ..SmootherParams::default()
+        ..SmootherParams::exact()
     });
     let mut all: Vec<Box<dyn Factor>> = Vec::new();
     let mut start = Values::new();
@@ -606,7 +625,7 @@ fn bounded_updates_and_settle_are_deterministic() {
     let bounded = SmootherParams {
         decrease_tolerance: 1e-5,
         max_region_variables: Some(15),
-        ..SmootherParams::default()
+        ..SmootherParams::exact()
     };
     // Lazy, with landmark summaries and short, windowed rings.
     let lazy = SmootherParams {
@@ -637,4 +656,125 @@ fn check_deterministic_with(seq: &OnlineSequence, params: SmootherParams) {
         (s.estimate().clone(), s.chi2().to_bits(), remainders)
     };
     assert_eq!(go(), go());
+}
+
+/// Feeds `seq` through a smoother and returns it with every factor and the initial values
+/// the updates were given (for a batch reference).
+fn feed(params: SmootherParams, seq: &OnlineSequence) -> (Smoother, Vec<Box<dyn Factor>>, Values) {
+    let mut s = Smoother::new(params);
+    let mut all: Vec<Box<dyn Factor>> = Vec::new();
+    let mut start = Values::new();
+    for step in &seq.steps {
+        let init = step.initial_values_from(s.estimate(), &seq.camera);
+        for (k, v) in init.iter() {
+            start.insert_variable(k, v.clone());
+        }
+        all.extend(step.factors());
+        s.update(step.factors(), init).unwrap();
+    }
+    (s, all, start)
+}
+
+/// The default on flights of other seeds and sizes than the benchmark's: loose between
+/// settles, and the closing settle ends at the batch optimum.
+#[test]
+fn the_default_settles_at_the_batch_optimum_on_other_seeds_and_sizes() {
+    for (seed, keyframes) in [(3, 70), (11, 95)] {
+        let seq = OnlineSequence::generate(&SyntheticParams {
+            seed,
+            ..small_params(keyframes)
+        })
+        .unwrap();
+        let (mut s, all, start) = feed(SmootherParams::default(), &seq);
+        let (_, batch_chi2) = dense_batch(&all, &start);
+        s.settle().unwrap();
+        let rel = (s.chi2() - batch_chi2).abs() / batch_chi2;
+        assert!(
+            rel < 1e-9,
+            "seed {seed}: settled at {} vs batch {batch_chi2} ({rel:e})",
+            s.chi2()
+        );
+        let exact = total_chi2(&all, s.estimate()).unwrap();
+        assert!((s.chi2() - exact).abs() <= 1e-9 * exact);
+    }
+}
+
+/// An anytime settle: slices of one iteration each, with an update between two of them, end
+/// where one settle of the same smoother ends.
+#[test]
+fn settle_slices_end_where_one_settle_ends() {
+    let seq = OnlineSequence::generate(&small_params(70)).unwrap();
+    let (head, tail) = seq.steps.split_at(69);
+    let bounded = SmootherParams {
+        decrease_tolerance: 1e-3,
+        routine_decrease_tolerance: None,
+        ..SmootherParams::exact()
+    };
+    let mut whole = Smoother::new(bounded.clone());
+    let mut sliced = Smoother::new(bounded);
+    for s in [&mut whole, &mut sliced] {
+        for step in head {
+            let init = step.initial_values_from(s.estimate(), &seq.camera);
+            s.update(step.factors(), init).unwrap();
+        }
+    }
+    // One slice, then the last update, then slices until done.
+    let first = sliced.settle_slice(1).unwrap();
+    assert!(!first.done, "one iteration cannot settle this: {first:?}");
+    assert_eq!(first.report.iterations, 1);
+    for s in [&mut whole, &mut sliced] {
+        let init = tail[0].initial_values_from(s.estimate(), &seq.camera);
+        s.update(tail[0].factors(), init).unwrap();
+    }
+    let mut slices = 0;
+    loop {
+        let p = sliced.settle_slice(1).unwrap();
+        assert!(p.report.iterations <= 1, "{p:?}");
+        slices += 1;
+        if p.done {
+            assert_eq!(p.report.remainder_chi2, 0.0);
+            break;
+        }
+        assert!(slices < 100, "slices do not finish");
+    }
+    assert!(slices > 1, "the settle took one slice: nothing was sliced");
+    whole.settle().unwrap();
+    let rel = (sliced.chi2() - whole.chi2()).abs() / whole.chi2();
+    assert!(
+        rel < 1e-9,
+        "slices end at {}, one settle at {} ({rel:e})",
+        sliced.chi2(),
+        whole.chi2()
+    );
+    // Done means done: another slice changes nothing.
+    let again = sliced.settle_slice(1).unwrap();
+    assert!(again.done);
+    assert!((again.report.chi2_after - again.report.chi2_before).abs() <= 1e-9 * whole.chi2());
+}
+
+/// `settle_until` asks its closure between slices and stops when told, or when done.
+#[test]
+fn settle_until_stops_when_the_caller_says() {
+    let seq = OnlineSequence::generate(&small_params(70)).unwrap();
+    let bounded = SmootherParams {
+        decrease_tolerance: 1e-3,
+        routine_decrease_tolerance: None,
+        ..SmootherParams::exact()
+    };
+    let (mut s, _, _) = feed(bounded.clone(), &seq);
+    let mut asked = 0;
+    let p = s
+        .settle_until(|| {
+            asked += 1;
+            asked < 2
+        })
+        .unwrap();
+    assert!(!p.done, "{p:?}");
+    assert_eq!(p.slices, 2);
+    assert_eq!(asked, 2);
+    let p = s.settle_until(|| true).unwrap();
+    assert!(p.done, "{p:?}");
+    let (mut once, _, _) = feed(bounded, &seq);
+    once.settle().unwrap();
+    assert!((s.chi2() - once.chi2()).abs() <= 1e-9 * once.chi2());
 }
