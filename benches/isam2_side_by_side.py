@@ -9,7 +9,8 @@ Each run starts a fresh `sightline solve FILE --incremental --prior-sigma 0.01 -
 and a fresh `benches/gtsam_compare.py --isam2 --repeats 1 FILE` (so both first updates are
 cold: a process that has already run iSAM2 on another file starts the next one warm), the two
 in alternating order from run to run so slow spells of the machine fall on both. It prints, per
-file, the median over runs of each run's median and p99 update, and the chi2 each ends at. Run
+file, the median over runs of each run's median, p99 and largest update, the chi2 each ends
+at, and ours against GTSAM's batch optimum ((ours − batch) / batch, the largest over runs). Run
 it with the interpreter of a venv holding `gtsam==4.3.0` and `numpy` (see gtsam_compare.py).
 """
 
@@ -31,7 +32,7 @@ def run_sightline(binary, path, flags):
         text=True,
     ).stdout
     d = json.loads(out)
-    return d["step_ms_median"], d["step_ms_p99"], d["chi2_final"]
+    return d["step_ms_median"], d["step_ms_p99"], d["chi2_final"], d["step_ms_max"]
 
 
 def run_isam2(path):
@@ -42,7 +43,13 @@ def run_isam2(path):
         text=True,
     ).stdout
     d = next(iter(json.loads(out)["datasets"].values()))
-    return d["isam2_step_ms_median"], d["isam2_step_ms_p99"], d["isam2_chi2_final"], d["chi2_final"]
+    return (
+        d["isam2_step_ms_median"],
+        d["isam2_step_ms_p99"],
+        d["isam2_chi2_final"],
+        d["chi2_final"],
+        d["isam2_step_ms_max"],
+    )
 
 
 def main():
@@ -77,9 +84,11 @@ def main():
         summary["datasets"][os.path.basename(f)] = {
             "ours_median_ms": statistics.median(x[0] for x in ours),
             "ours_p99_ms": statistics.median(x[1] for x in ours),
+            "ours_max_ms": statistics.median(x[3] for x in ours),
             "ours_chi2_final": [min(x[2] for x in ours), max(x[2] for x in ours)],
             "isam2_median_ms": statistics.median(x[0] for x in isam),
             "isam2_p99_ms": statistics.median(x[1] for x in isam),
+            "isam2_max_ms": statistics.median(x[4] for x in isam),
             "isam2_chi2_final": statistics.median(x[2] for x in isam),
             "gtsam_batch_chi2_final": isam[0][3],
         }
@@ -87,14 +96,16 @@ def main():
         print(json.dumps(summary, indent=1))
         return
     print(f"{args.runs} runs, sightline flags: {' '.join(flags) or '(none)'}")
-    print("| file | iSAM2 median / p99 (ms) | iSAM2 chi2 | sightline median / p99 (ms) | sightline chi2 | GTSAM batch chi2 |")
-    print("|---|---|---|---|---|---|")
+    print("| file | iSAM2 p99 / max (ms) | iSAM2 chi2 | sightline p99 / max (ms) | sightline chi2 | GTSAM batch chi2 | our chi2 gap |")
+    print("|---|---|---|---|---|---|---|")
     for name, d in summary["datasets"].items():
         lo, hi = d["ours_chi2_final"]
+        batch = d["gtsam_batch_chi2_final"]
         chi2 = f"{lo:.10g}" if lo == hi else f"{lo:.10g}–{hi:.10g}"
+        gap = (hi - batch) / batch if batch > 0 else hi - batch
         print(
-            f"| {name} | {d['isam2_median_ms']:.3f} / {d['isam2_p99_ms']:.3f} | {d['isam2_chi2_final']:.10g} "
-            f"| {d['ours_median_ms']:.3f} / {d['ours_p99_ms']:.3f} | {chi2} | {d['gtsam_batch_chi2_final']:.10g} |"
+            f"| {name} | {d['isam2_p99_ms']:.3f} / {d['isam2_max_ms']:.3f} | {d['isam2_chi2_final']:.10g} "
+            f"| {d['ours_p99_ms']:.3f} / {d['ours_max_ms']:.3f} | {chi2} | {batch:.10g} | {gap:.1e} |"
         )
 
 

@@ -44,7 +44,10 @@ parking-garage.g2o) from $SIGHTLINE_DATA, ../shared/data next to the repository,
 range-azimuth-elevation observations each, a lap every 1,000 keyframes) fed through \
 Smoother::update: median and p99 update time over the 200 updates ending at keyframe 1,000 and \
 5,000 (and at the end of every lap), with the online chi2 against a batch Gauss-Newton solve of \
-the same graph at 1,000 keyframes and at the end (chi2_gap_rel = (online - batch) / batch). \
+the same graph at 1,000 keyframes and at the end (chi2_gap_rel = (online - batch) / batch), \
+and recovery_updates: from the first loop closure (keyframe 1,000), the updates until the \
+estimate is within 1e-4 of the batch optimum of the graph so far (a batch solve after each, \
+untimed; absent if not within 100). \
 After the last update one Smoother::settle runs, timed, and its distance from the batch \
 optimum is reported. The online sequence runs with SmootherParams::default() unless told \
 --preset exact (the batch optimum after every update; about 7 minutes) or --preset online; the \
@@ -127,6 +130,10 @@ struct OnlineRow {
     ring_window: Option<usize>,
     /// Lazy updates that kept landmark summaries.
     landmark_summaries: bool,
+    /// Updates from the first loop closure (keyframe 1,000) until the estimate was within
+    /// 1e-4 relative chi2 of the batch optimum of the graph so far; absent if not within 100.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    recovery_updates: Option<usize>,
     /// One `Smoother::settle` after the last update: its time and where it ends.
     settle_ms: f64,
     chi2_gap_rel_settled: f64,
@@ -322,6 +329,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             ring_factors: smoother.ring_factors,
             ring_window: smoother.ring_window,
             landmark_summaries: smoother.landmark_summaries_active(),
+            recovery_updates: run.recovery_updates,
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {
@@ -455,6 +463,13 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
             out,
             "  chi2 above the batch optimum: {:.1e} relative at 1,000 keyframes, {:.1e} at {}",
             o.chi2_gap_rel_1000, o.chi2_gap_rel_end, o.keyframes
+        )?;
+        writeln!(
+            out,
+            "  after the first loop closure (keyframe 1,000): within 1e-4 of the batch optimum {}",
+            o.recovery_updates
+                .map(|n| format!("after {n} updates"))
+                .unwrap_or_else(|| "not within 100 updates".to_string())
         )?;
         writeln!(
             out,

@@ -32,7 +32,20 @@ pub struct OnlineRun {
     /// After the last update (when checkpoints were asked for): one [`Smoother::settle`], its
     /// time (seconds, the injected clock) and the chi2 of the estimate it ends at.
     pub settle: Option<(f64, f64)>,
+    /// From the first update that revisits the start of the loop (keyframe `lap_keyframes`,
+    /// where the first loop closes), the updates it took until the estimate was within
+    /// [`RECOVERY_GAP`] of the batch optimum of the graph so far (1 if the closing update
+    /// itself got there), checked by a batch solve after each (untimed); `None` if not within
+    /// [`RECOVERY_UPDATES`] updates, or not measured (the run is shorter, or no checkpoints).
+    pub recovery_updates: Option<usize>,
 }
+
+/// A loop closure is recovered from once the estimate is this close to the batch optimum
+/// (relative chi2).
+pub const RECOVERY_GAP: f64 = 1e-4;
+
+/// Updates after the first loop closure within which recovery is looked for.
+pub const RECOVERY_UPDATES: usize = 100;
 
 /// The online estimate against the batch optimum at one keyframe count.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -120,7 +133,10 @@ pub fn run_online(
         factors: 0,
         checkpoints: Vec::new(),
         settle: None,
+        recovery_updates: None,
     };
+    let closure = params.lap_keyframes;
+    let mut recovering = !checkpoints.is_empty() && seq.steps.len() > closure;
     let mut graph = Graph::new();
     for step in &seq.steps {
         let init = step.initial_values_from(smoother.estimate(), &seq.camera);
@@ -140,12 +156,22 @@ pub fn run_online(
         for f in step.factors() {
             graph.add_boxed(f);
         }
+        let batch = SolverParams {
+            relative_error_tol: 1e-14,
+            absolute_error_tol: 1e-12,
+            ..SolverParams::with_method(Method::GaussNewton)
+        };
+        if recovering && step.index >= closure {
+            let (_, r) = solve(&graph, smoother.estimate(), &batch)?;
+            let taken = step.index - closure + 1;
+            if (r.chi2_initial - r.chi2_final) / r.chi2_final <= RECOVERY_GAP {
+                run.recovery_updates = Some(taken);
+                recovering = false;
+            } else if taken >= RECOVERY_UPDATES {
+                recovering = false;
+            }
+        }
         if checkpoints.contains(&(step.index + 1)) {
-            let batch = SolverParams {
-                relative_error_tol: 1e-14,
-                absolute_error_tol: 1e-12,
-                ..SolverParams::with_method(Method::GaussNewton)
-            };
             let (_, r) = solve(&graph, smoother.estimate(), &batch)?;
             // The estimate's own chi2, not the smoother's bookkept one (with lazy
             // relinearisation that is the linear models' chi2).

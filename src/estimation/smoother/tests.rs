@@ -402,6 +402,8 @@ fn online_run_reports_its_distance_from_the_batch_optimum() {
         tick
     };
     let run = bench::run_online(&params, SmootherParams::exact(), &[25, 70], &mut clock).unwrap();
+    // Exact updates are at the optimum right after the loop closes.
+    assert_eq!(run.recovery_updates, Some(1));
     // The injected clock is read once before and once after every update.
     assert_eq!(run.step_s.len(), 70);
     assert!(run.step_s.iter().all(|s| *s == 0.5));
