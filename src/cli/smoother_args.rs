@@ -7,14 +7,14 @@ use sightline::estimation::smoother::SmootherParams;
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Preset {
     /// `SmootherParams::default()`: bounded updates at 1e-6 of chi2 where a landmark is
-    /// re-observed and 1e-3 where only poses are added, lazy relinearisation past 0.1, landmark
-    /// summaries, rings through a much-observed landmark's newest 20 factors of the last 20
-    /// updates; a settle removes the remainder.
+    /// re-observed with a surprising error and 1e-3 otherwise, lazy relinearisation past 0.1,
+    /// landmark summaries, rings through a much-observed landmark's newest 20 factors of the
+    /// last 20 updates; a settle removes the remainder.
     Default,
     /// Exact updates: the estimate is the batch optimum after every update.
     Exact,
-    /// `SmootherParams::online_flight()`: the default with 1e-6 for every update, pose-only
-    /// ones included (the online benchmark's settings before the default chose per update).
+    /// `SmootherParams::online_flight()`: the default with 1e-6 for every update, routine ones
+    /// included (the online benchmark's settings before the default chose per update).
     Online,
 }
 

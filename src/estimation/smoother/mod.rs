@@ -14,14 +14,16 @@
 //! **The default** ([`SmootherParams::default`]), what `solve --incremental`, `bench smoother`
 //! and the daemon use without flags, is one set of settings for every input, which chooses per
 //! update from what it sees:
-//! - *Tolerance by what the update observes.* An update whose new factors reach a landmark
-//!   that an earlier update added (a re-observation) solves until the remainder is 1e-6 of
-//!   chi2; one that adds only poses and pose factors (odometry, pose-to-pose loop closures)
-//!   stops at 1e-3. Loose pose-graph corrections stay in the optimum's basin and the closing
-//!   settle removes them (every pose graph measured, generated ones of other seeds and sizes
-//!   included); a dead-reckoned path that closes its loop through landmarks does not (Victoria
-//!   Park at 1e-4 ends in a local minimum at 13,464 against the optimum's 4,678), so those
-//!   updates stay tight.
+//! - *Tolerance by what the update observes.* An update whose new factors re-observe a landmark
+//!   that an earlier update added, with a surprising error (their chi2 at the warm start above
+//!   `surprise_chi2_per_dim`, 9, per residual component: a loop closed after drift), solves
+//!   until the remainder is 1e-6 of chi2. Every other update (odometry, pose-to-pose loop
+//!   closures, routine re-observations) stops at `routine_decrease_tolerance`, 1e-3. Loose
+//!   pose-graph corrections stay in the optimum's basin and the closing settle removes what they
+//!   leave (every pose graph measured, generated ones of other seeds and sizes included); a
+//!   dead-reckoned path that closes its loop through landmarks does not (Victoria Park with
+//!   loose updates there ends in a local minimum near 13,000 against the optimum's 4,678), so
+//!   those updates stay tight.
 //! - *Rings cut only at much-observed variables.* An update's region grows by rings of
 //!   neighbours; at a variable with 16 or more factors (a landmark seen on many passes) a ring
 //!   follows only its newest 20 factors of the last 20 updates, so a revisit re-solves this
@@ -159,13 +161,13 @@ pub struct SmootherParams {
 
 impl Default for SmootherParams {
     /// The one default, for flights and for graph files alike: bounded updates that choose
-    /// their tolerance from what they see (1e-6 of chi2 when an update re-observes a landmark,
-    /// 1e-3 when it adds only poses and pose factors), lazy relinearisation past 0.1 (iSAM2's
-    /// threshold) with landmark summaries, and rings that follow a much-observed landmark's
-    /// newest 20 factors from the last 20 updates (a pose's rings are never cut). Between
-    /// updates the estimate sits within a bookkept remainder of the optimum;
-    /// [`Smoother::settle`] (or its slices, [`Smoother::settle_slice`]) ends at the optimum.
-    /// [`SmootherParams::exact`] is the optimum after every update instead.
+    /// their tolerance from what they see (1e-6 of chi2 when an update re-observes a landmark
+    /// with a surprising error, 1e-3 otherwise; see the module documentation), lazy
+    /// relinearisation past 0.1 (iSAM2's threshold) with landmark summaries, and rings that
+    /// follow a much-observed landmark's newest 20 factors from the last 20 updates (a pose's
+    /// rings are never cut). Between updates the estimate sits within a bookkept remainder of
+    /// the optimum; [`Smoother::settle`] (or its slices, [`Smoother::settle_slice`]) ends at
+    /// the optimum. [`SmootherParams::exact`] is the optimum after every update instead.
     fn default() -> Self {
         SmootherParams {
             decrease_tolerance: 1e-6,
@@ -209,7 +211,7 @@ impl SmootherParams {
     }
 
     /// The settings of the online benchmark before the default chose its tolerance per
-    /// update: the default's, with `decrease_tolerance` 1e-6 for every update (pose-only ones
+    /// update: the default's, with `decrease_tolerance` 1e-6 for every update (routine ones
     /// included).
     pub fn online_flight() -> Self {
         SmootherParams {
