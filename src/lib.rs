@@ -9,7 +9,9 @@
 //! - [`mav`]: the MAVLink adapter: dialect, typed events and commands, protocol state machines.
 //! - [`sitl`]: the simulated vehicle and world, and its MAVLink wiring.
 
+pub mod candidates;
 pub mod estimation;
+pub mod evaluate;
 pub mod io;
 pub mod mav;
 pub mod perception;

@@ -25,6 +25,11 @@ enum Command {
     Scenario(cli::scenario::ScenarioArgs),
     /// The built-in SITL: a simulated copter and world that speak MAVLink 2 like ArduPilot.
     Sitl(cli::sitl::SitlArgs),
+    /// Offline candidate generation: a library of trajectories in named families.
+    #[command(subcommand)]
+    Candidates(cli::candidates::CandidatesCommand),
+    /// Monte Carlo evaluation of the planners over seeded random worlds (sharded, mergeable).
+    Evaluate(cli::evaluate::EvaluateArgs),
 }
 
 fn main() -> ExitCode {
@@ -35,6 +40,8 @@ fn main() -> ExitCode {
         Command::Bench(cli::BenchCommand::Planner(args)) => cli::bench_planner::run(args),
         Command::Scenario(args) => cli::scenario::run(args),
         Command::Sitl(args) => cli::sitl::run(args),
+        Command::Candidates(cmd) => cli::candidates::run(cmd),
+        Command::Evaluate(args) => cli::evaluate::run(args),
     };
     match result {
         Ok(code) => code,

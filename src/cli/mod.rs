@@ -2,6 +2,8 @@
 
 pub mod bench_planner;
 pub mod bench_smoother;
+pub mod candidates;
+pub mod evaluate;
 pub mod scenario;
 pub mod sitl;
 pub mod smoother_args;

@@ -23,6 +23,10 @@ pub struct ScenarioArgs {
     /// Seed of the measurement noise (default: the scenario file's).
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
+    /// Write the map at the planning point (landmark estimates and the positions they were seen
+    /// from), the input of `sightline candidates generate --map`.
+    #[arg(long, value_name = "FILE")]
+    pub map_out: Option<PathBuf>,
 }
 
 fn load(name: &str) -> anyhow::Result<ScenarioConfig> {
@@ -44,6 +48,14 @@ pub fn run(args: ScenarioArgs) -> anyhow::Result<ExitCode> {
         opts.seed = seed;
     }
     let report = scenario::run(&cfg, &opts)?;
+    if let Some(path) = &args.map_out {
+        let map = scenario::experiment::scenario_planning_map(&cfg, opts.seed)?;
+        std::fs::write(path, serde_json::to_string_pretty(&map)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+        if !args.json {
+            eprintln!("wrote {}", path.display());
+        }
+    }
     if let Some(dir) = &args.figures {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         for (file, svg) in figures::render_all(&report) {

@@ -45,12 +45,21 @@ pub struct Candidate {
     /// Controls, one per step.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub controls: Vec<Control>,
+    /// The generator family that produced it (`direct`, `detour`, `revisit`, `sampled`), so a
+    /// decision can be explained; absent in hand-written libraries.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub family: Option<String>,
 }
 
 #[derive(serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 struct CandidateFile {
     candidate: Vec<Candidate>,
+    /// The generator's recorded settings (`sightline candidates generate`): kept for people,
+    /// not used by the planner.
+    #[serde(default)]
+    #[allow(dead_code)]
+    generator: Option<toml::Table>,
 }
 
 /// Parses a TOML candidate library: `[[candidate]]` tables with `name` and `waypoints` or `controls`.
@@ -82,6 +91,7 @@ impl Candidate {
             name: name.into(),
             waypoints,
             controls: Vec::new(),
+            family: None,
         }
     }
 
@@ -91,6 +101,7 @@ impl Candidate {
             name: name.into(),
             waypoints: Vec::new(),
             controls,
+            family: None,
         }
     }
 

@@ -107,11 +107,13 @@ fn xy_block(c: &Matrix3<f64>) -> [[f64; 2]; 2] {
     [[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]]
 }
 
-fn pose_key(k: usize) -> Key {
+/// The key of keyframe `k`'s pose.
+pub fn pose_key(k: usize) -> Key {
     Key::pose(k as u64)
 }
 
-fn landmark_key(identity: usize) -> Key {
+/// The key of the front end's landmark identity `identity`.
+pub fn landmark_key(identity: usize) -> Key {
     Key::landmark(identity as u64)
 }
 
@@ -220,6 +222,100 @@ fn filter(
         last_graph = graph;
     }
     Ok((out, last_graph))
+}
+
+/// One batch SLAM solution with every measurement up to a keyframe: the filtering estimate of
+/// that keyframe, the one thing the realised outcome of a flight needs.
+#[derive(Debug)]
+pub struct Smoothed {
+    /// The graph of every measurement up to the keyframe.
+    pub graph: Graph,
+    /// The optimum.
+    pub values: Values,
+    /// The keyframe.
+    pub keyframe: usize,
+    /// Its estimated position, metres.
+    pub p_world: Vector3<f64>,
+    /// Its marginal position covariance, m².
+    pub cov_pos: Matrix3<f64>,
+}
+
+/// Batch SLAM with the measurements up to keyframe `k`, from `initial` extended by dead
+/// reckoning (the warm start the leg's solution gives a continuation).
+pub fn smooth(
+    cfg: &ScenarioConfig,
+    sim: &Simulation,
+    k: usize,
+    initial: &Values,
+) -> Result<Smoothed, ScenarioError> {
+    let mut values = initial.clone();
+    for i in 0..=k {
+        extend_initial(&mut values, sim, i)?;
+    }
+    let graph = graph_upto(cfg, sim, k)?;
+    let (values, _) = solve(&graph, &values, &solver_params())?;
+    let cov = Marginals::new(&graph, &values)?.covariance(pose_key(k))?;
+    Ok(Smoothed {
+        p_world: values.get::<UavPose>(pose_key(k))?.p_world,
+        cov_pos: Matrix3::from_fn(|i, j| cov[(i, j)]),
+        graph,
+        values,
+        keyframe: k,
+    })
+}
+
+/// The map at the planning point as the candidate generator reads it: every identity's estimate,
+/// its marginal sqrt-trace and the estimated positions it was identified from.
+pub fn planning_map(
+    sim: &Simulation,
+    at: &Smoothed,
+) -> Result<crate::candidates::PlanningMap, ScenarioError> {
+    use crate::candidates::{MappedLandmark, PlanningMap, PlanningPose};
+    let keys: Vec<Key> = (0..sim.identities.len())
+        .map(landmark_key)
+        .filter(|k| at.values.contains(*k))
+        .collect();
+    let joint = Marginals::new(&at.graph, &at.values)?.joint_covariance(&keys)?;
+    let mut landmarks = Vec::with_capacity(keys.len());
+    for (i, key) in keys.iter().enumerate() {
+        let identity = key.index as usize;
+        let p = at.values.get::<Point3>(*key)?.0;
+        let mut seen_from = Vec::new();
+        for d in sim
+            .detections
+            .iter()
+            .filter(|d| d.identity == identity && d.keyframe <= at.keyframe)
+        {
+            let x = at.values.get::<UavPose>(pose_key(d.keyframe))?.p_world;
+            seen_from.push([x.x, x.y, x.z]);
+        }
+        let tr: f64 = (0..3).map(|a| joint[(3 * i + a, 3 * i + a)]).sum();
+        landmarks.push(MappedLandmark {
+            id: key.index,
+            p_map: [p.x, p.y, p.z],
+            sqrt_trace_m: Some(tr.max(0.0).sqrt()),
+            seen_from,
+        });
+    }
+    let pose = at.values.get::<UavPose>(pose_key(at.keyframe))?;
+    Ok(PlanningMap {
+        planning_pose: Some(PlanningPose {
+            p_map: [pose.p_world.x, pose.p_world.y, pose.p_world.z],
+            yaw_rad: pose.yaw_rad,
+        }),
+        landmarks,
+    })
+}
+
+/// The map at the planning point of scenario `cfg` with measurement seed `seed`.
+pub fn scenario_planning_map(
+    cfg: &ScenarioConfig,
+    seed: u64,
+) -> Result<crate::candidates::PlanningMap, ScenarioError> {
+    cfg.validate()?;
+    let leg = Simulation::slam_leg(cfg, seed)?;
+    let at = smooth(cfg, &leg, leg.last_keyframe(), &Values::new())?;
+    planning_map(&leg, &at)
 }
 
 fn xy(p: &Vector3<f64>) -> [f64; 2] {

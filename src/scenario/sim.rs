@@ -228,14 +228,27 @@ impl Simulation {
         seed: u64,
         index: usize,
     ) -> Result<Self, ScenarioError> {
+        let c = &cfg.candidates[index];
+        let waypoints: Vec<Vector3<f64>> =
+            c.waypoints.iter().map(|w| cfg.at_altitude(*w)).collect();
+        self.continued_along(cfg, seed, index, &c.name, &waypoints)
+    }
+
+    /// Reality continued from the end of `self` through world-frame `waypoints` (any altitude),
+    /// drawing from the random stream of candidate `index`.
+    pub fn continued_along(
+        &self,
+        cfg: &ScenarioConfig,
+        seed: u64,
+        index: usize,
+        name: &str,
+        waypoints: &[Vector3<f64>],
+    ) -> Result<Self, ScenarioError> {
         let start = *self
             .truth
             .last()
             .ok_or_else(|| ScenarioError::Planning("empty SLAM leg".into()))?;
-        let c = &cfg.candidates[index];
-        let waypoints: Vec<Vector3<f64>> =
-            c.waypoints.iter().map(|w| cfg.at_altitude(*w)).collect();
-        let truth = expand(&c.name, &start, &waypoints, cfg.keyframe_spacing_m)?;
+        let truth = expand(name, &start, waypoints, cfg.keyframe_spacing_m)?;
         let mut sim = self.clone();
         let mut rng = stream(seed, index as u64 + 1);
         sim.advance(cfg, &truth, &mut rng);
