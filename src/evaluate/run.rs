@@ -180,6 +180,24 @@ pub fn prepare(world_seed: u64, settings: &Settings) -> Result<Prepared, Evaluat
     })
 }
 
+/// Reality along candidate `i` of a prepared world. The vehicle flies where its estimate says:
+/// the map-frame waypoints, seen from the true planning point through the estimate's error
+/// there (position and yaw), are where it truly goes.
+pub fn fly(p: &Prepared, i: usize) -> Result<Simulation, EvaluateError> {
+    let n = p.leg.last_keyframe();
+    let truth = p.leg.truth[n];
+    let est = *p.at.values.get::<UavPose>(pose_key(n))?;
+    let rot =
+        Rotation3::from_axis_angle(&Vector3::z_axis(), wrap_angle(truth.yaw_rad - est.yaw_rad));
+    let c = &p.candidates[i];
+    let flown: Vec<Vector3<f64>> = waypoints(c)
+        .iter()
+        .map(|w| truth.p_world + rot * (w - est.p_world))
+        .collect();
+    Ok(p.leg
+        .continued_along(&p.world.config, p.world.seed, i, &c.name, &flown)?)
+}
+
 fn realised_closures(sim: &Simulation, planning_index: usize) -> Vec<u64> {
     let set: BTreeSet<u64> = sim
         .detections
@@ -203,25 +221,9 @@ pub fn evaluate_world(
     let p = prepare(world_seed, settings)?;
     let cfg = &p.world.config;
     let n = p.leg.last_keyframe();
-    // The vehicle flies where its estimate says: the map-frame waypoints, seen from the true
-    // planning point through the estimate's error there (position and yaw), are where it goes.
-    let truth_p = p.leg.truth[n];
-    let est_p = *p.at.values.get::<UavPose>(pose_key(n))?;
-    let rot = Rotation3::from_axis_angle(
-        &Vector3::z_axis(),
-        wrap_angle(truth_p.yaw_rad - est_p.yaw_rad),
-    );
-    let flown = |c: &Candidate| -> Vec<Vector3<f64>> {
-        waypoints(c)
-            .iter()
-            .map(|w| truth_p.p_world + rot * (w - est_p.p_world))
-            .collect()
-    };
     let mut records = Vec::with_capacity(p.candidates.len());
     for (i, c) in p.candidates.iter().enumerate() {
-        let sim = p
-            .leg
-            .continued_along(cfg, world_seed, i, &c.name, &flown(c))?;
+        let sim = fly(&p, i)?;
         let end = sim.last_keyframe();
         let s = smooth(cfg, &sim, end, &p.at.values)?;
         let truth = sim.truth[end].p_world;
