@@ -100,7 +100,8 @@ impl World {
             1 => Layout::Cluster,
             _ => Layout::Scatter,
         };
-        let n = rng.random_range(settings.landmarks_min..=settings.landmarks_max.max(1));
+        let lo = settings.landmarks_min.max(1);
+        let n = rng.random_range(lo..=settings.landmarks_max.max(lo));
         let side: f64 = if rng.random::<bool>() { 1.0 } else { -1.0 };
         let mut cfg = ScenarioConfig {
             name: format!("world-{seed}"),
@@ -201,5 +202,41 @@ impl World {
             layout,
             config: cfg,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::sim::Simulation;
+
+    #[test]
+    fn worlds_are_seeded_and_the_leg_maps_every_landmark() {
+        let settings = WorldSettings {
+            landmarks_min: 2,
+            landmarks_max: 4,
+            ..WorldSettings::default()
+        };
+        let mut layouts = std::collections::BTreeSet::new();
+        for seed in 0..30 {
+            let w = World::from_seed(seed, &settings);
+            assert_eq!(w.config, World::from_seed(seed, &settings).config);
+            let n = w.config.landmarks.len();
+            assert!((1..=4).contains(&n), "seed {seed}: {n} landmarks");
+            let leg = Simulation::slam_leg(&w.config, seed).unwrap();
+            for j in 0..n {
+                let seen = leg.detections.iter().filter(|d| d.truth == j).count();
+                assert!(
+                    seen >= 3,
+                    "seed {seed}: landmark {j} seen {seen} times on the leg"
+                );
+            }
+            layouts.insert(format!("{:?}", w.layout));
+        }
+        assert_eq!(layouts.len(), 3, "{layouts:?}");
+        assert_ne!(
+            World::from_seed(1, &settings).config.goal,
+            World::from_seed(2, &settings).config.goal
+        );
     }
 }
