@@ -10,8 +10,10 @@
 //! - [`daemon`]: the companion-computer daemon: keyframes, map, planning, MAVLink session.
 //! - [`sitl`]: the simulated vehicle and world, and its MAVLink wiring.
 
+pub mod candidates;
 pub mod daemon;
 pub mod estimation;
+pub mod evaluate;
 pub mod io;
 pub mod mav;
 pub mod perception;

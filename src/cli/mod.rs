@@ -2,7 +2,9 @@
 
 pub mod bench_planner;
 pub mod bench_smoother;
+pub mod candidates;
 pub mod daemon;
+pub mod evaluate;
 pub mod scenario;
 pub mod sitl;
 pub mod smoother_args;
