@@ -29,8 +29,9 @@ def main():
 
     m = mh.connect(args.connect)
     path = args.file
+    # A GPS-denied vehicle boots without an origin: this sets the default one if it has none.
+    org = mh.origin(m)
     if path is None:
-        org = mh.origin(m)
         path = tempfile.mktemp(suffix=".waypoints")
         mh.write_wpl(path, org, T2, args.alt, org[2])
     items = mh.loader_to_items(m, mh.load_wpl(path))

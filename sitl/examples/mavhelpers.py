@@ -75,12 +75,14 @@ def takeoff(m, alt_m):
 
 
 def wait_altitude(m, alt_m, tol_m=0.5, timeout=30.0):
-    """Waits until GLOBAL_POSITION_INT.relative_alt is within ``tol_m`` of ``alt_m``."""
+    """Waits until the height above the local origin (−LOCAL_POSITION_NED.z; the worlds' ground
+    is at the origin's height) is within ``tol_m`` of ``alt_m``. LOCAL_POSITION_NED, not
+    GLOBAL_POSITION_INT: a GPS-denied vehicle without an origin sends no global position."""
     return wait(
         m,
-        "GLOBAL_POSITION_INT",
+        "LOCAL_POSITION_NED",
         timeout,
-        lambda g: abs(g.relative_alt / 1000.0 - alt_m) < tol_m,
+        lambda g: abs(-g.z - alt_m) < tol_m,
     )
 
 
@@ -171,9 +173,29 @@ def download(m, mission_type=0, timeout=15.0):
     return items
 
 
+# The thesis worlds' origin (the Technion, Haifa): what a companion would set on a GPS-denied
+# vehicle that boots without one.
+DEFAULT_ORIGIN = (32.7767, 35.0231, 200.0)
+
+
+def set_origin(m, org=DEFAULT_ORIGIN, timeout=5.0):
+    """SET_GPS_GLOBAL_ORIGIN (repeated until GPS_GLOBAL_ORIGIN answers); returns the origin."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m.mav.set_gps_global_origin_send(
+            m.target_system, int(round(org[0] * 1e7)), int(round(org[1] * 1e7)), int(round(org[2] * 1e3))
+        )
+        o = wait(m, "GPS_GLOBAL_ORIGIN", 1.0)
+        if o is not None:
+            return o.latitude * 1e-7, o.longitude * 1e-7, o.altitude * 1e-3
+    raise TimeoutError("no GPS_GLOBAL_ORIGIN after SET_GPS_GLOBAL_ORIGIN")
+
+
 def origin(m, timeout=5.0):
-    """(lat, lon, alt AMSL) of the vehicle's EKF origin, from GPS_GLOBAL_ORIGIN."""
-    command(m, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 49)
+    """(lat, lon, alt AMSL) of the vehicle's EKF origin, from GPS_GLOBAL_ORIGIN; a vehicle that
+    has none (GPS-denied, booted without one) gets the default origin set first."""
+    if command(m, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 49) != MAV_RESULT_ACCEPTED:
+        return set_origin(m, timeout=timeout)
     o = wait(m, "GPS_GLOBAL_ORIGIN", timeout)
     return o.latitude * 1e-7, o.longitude * 1e-7, o.altitude * 1e-3
 

@@ -1279,4 +1279,31 @@ mod tests {
         assert_eq!(f.sender(), (255, 190));
         assert_eq!(dec.stats().undecodable, 1);
     }
+
+    #[test]
+    fn signed_frames_verify_once_and_tampering_or_no_signature_is_refused() {
+        let key = Signer::key_from_passphrase("sightline");
+        let tx = Signer::new(key, 7);
+        let rx = Signer::new(key, 0);
+        let mut enc = FrameEncoder::new(255, 190);
+        let plain = enc.encode(&heartbeat(3)).unwrap();
+        let signed = tx.sign(&plain);
+        assert_eq!(signed.len(), plain.len() + SIGNATURE_LEN);
+        let frame = |bytes: &[u8]| match FrameDecoder::new().decode_datagram(bytes).remove(0) {
+            DecodeEvent::Frame(f) => *f,
+            other => panic!("{other:?}"),
+        };
+        let f = frame(&signed);
+        assert_eq!(f.to_bytes(), signed, "a frame re-serialises byte for byte");
+        assert!(rx.accept(&f, 0));
+        assert!(!rx.accept(&f, 0), "a replay is refused");
+        assert!(!rx.accept(&frame(&plain), 0), "unsigned is refused");
+        let later = frame(&tx.sign(&enc.encode(&heartbeat(4)).unwrap()));
+        assert!(!Signer::new([9; 32], 0).accept(&later, 0), "wrong key");
+        let mut bad = tx.sign(&enc.encode(&heartbeat(5)).unwrap());
+        let n = bad.len();
+        bad[n - 1] ^= 1; // the signature's last byte (the CRC still matches)
+        assert!(!rx.accept(&frame(&bad), 0));
+        assert!(rx.accept(&later, 0), "a newer frame is fine");
+    }
 }

@@ -69,3 +69,21 @@ pub mod dialect;
 pub mod frame;
 pub mod mission;
 pub mod transport;
+
+/// Every error of the MAVLink layer, for callers that handle them alike (the daemon's link task,
+/// the SITL's wiring); each layer's own error stays the source.
+#[derive(Debug, thiserror::Error)]
+pub enum MavError {
+    /// Framing.
+    #[error(transparent)]
+    Frame(#[from] frame::FrameError),
+    /// A link.
+    #[error(transparent)]
+    Transport(#[from] transport::TransportError),
+    /// A mission state machine.
+    #[error(transparent)]
+    Mission(#[from] mission::MissionError),
+    /// A conversion between MAVLink and the core's types.
+    #[error(transparent)]
+    Adapter(#[from] adapter::AdapterError),
+}

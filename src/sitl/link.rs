@@ -832,6 +832,20 @@ fn receive(net: &mut Net, ap: &mut Autopilot, ch: usize, bytes: &[u8], datagram:
             continue;
         }
         net.c.frames_in += 1;
+        // SETUP_SIGNING as ArduPilot handles it: a key of zeros turns signing off, any other key
+        // replaces the current one (with a key, only a correctly signed SETUP_SIGNING gets here).
+        if let Ok(DialectMessage::Standard(MavMessage::SETUP_SIGNING(s))) = &f.message
+            && (s.target_system == SYSID || s.target_system == 0)
+        {
+            if s.secret_key.iter().all(|b| *b == 0) {
+                net.signer = None;
+                tracing::info!("SETUP_SIGNING: signing off");
+            } else {
+                net.signer = Some(Signer::new(s.secret_key, 0));
+                tracing::info!("SETUP_SIGNING: new key");
+            }
+            continue;
+        }
         net.routes.learn(f.header.sysid, f.header.compid, ch);
         let decision = net.routes.decide(ch, frame_target(&f), &channels);
         if !decision.forward_to.is_empty() {

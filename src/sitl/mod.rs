@@ -2,8 +2,9 @@
 //!
 //! The simulation ([`world`], [`vehicle`], [`camera`], [`sim`]) is pure: a virtual clock in
 //! microseconds, every random draw from a seed, no I/O. [`autopilot`] is the vehicle's MAVLink
-//! personality (ArduCopter-like), a state machine fed frames and the clock; [`link`] is the thin
-//! tokio wiring (UDP endpoints, pacing, the truth file).
+//! personality (ArduCopter-like), a state machine fed frames and the clock; [`routing`] decides
+//! where a received frame goes, [`impair`] misbehaves links for tests (both pure); [`link`] is the
+//! thin tokio wiring (UDP and TCP endpoints, signing, pacing, the truth file).
 
 pub mod autopilot;
 pub mod bench;

@@ -6,6 +6,7 @@ from mavhelpers import (
     MAV_RESULT_UNSUPPORTED,
     arm,
     command,
+    origin,
     set_mode,
     takeoff,
     wait,
@@ -87,6 +88,9 @@ def test_requested_messages(sitl):
     ]:
         assert caps & bit, bit
     assert not caps & mav.MAV_PROTOCOL_CAPABILITY_FTP
+    # No home before the GPS-denied vehicle has an origin (as ArduPilot), then a home.
+    assert command(m, mav.MAV_CMD_REQUEST_MESSAGE, 242) == MAV_RESULT_FAILED
+    origin(m)
     assert command(m, mav.MAV_CMD_REQUEST_MESSAGE, 242) == MAV_RESULT_ACCEPTED
     home = wait(m, "HOME_POSITION", 5)
     assert home.latitude != 0 and home.longitude != 0

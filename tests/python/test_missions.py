@@ -34,7 +34,7 @@ def mission_file(m, tmp_path, points=SQUARE, alt=10.0):
 
 @pytest.mark.parametrize("exact", [False, True])
 def test_upload_and_download_identical(make_sitl, tmp_path, exact):
-    s = make_sitl(extra=["--ardupilot-exact"] if exact else [])
+    s = make_sitl(extra=[] if exact else ["--request-int"])
     m = s.client
     loader = load_wpl(mission_file(m, tmp_path))
     items = loader_to_items(m, loader)
@@ -46,7 +46,10 @@ def test_upload_and_download_identical(make_sitl, tmp_path, exact):
     assert {r[0] for r in requests} == {kind}
     back = download(m)
     assert len(back) == len(items)
-    for a, b in zip(items, back):
+    # Item 0 comes back as home, as ArduPilot returns it.
+    home = wait(m, "HOME_POSITION", 10)
+    assert (back[0].x, back[0].y) == (home.latitude, home.longitude)
+    for a, b in zip(items[1:], back[1:]):
         for f in ["seq", "frame", "command", "param1", "param2", "param3", "param4", "x", "y", "z", "autocontinue"]:
             assert getattr(a, f) == getattr(b, f), (a.seq, f, getattr(a, f), getattr(b, f))
 

@@ -228,6 +228,8 @@ pub struct Autopilot {
     odometry_offset: (Vector3<f64>, f64),
     /// Frames and values refused because they were out of range or not finite.
     rejected_values: u64,
+    /// When each destination last got the camera's heartbeat (µs).
+    camera_heartbeat_us: BTreeMap<Dest, u64>,
     out: Vec<(Dest, Out)>,
 }
 
@@ -268,6 +270,7 @@ impl Autopilot {
             reset_counter: 0,
             odometry_offset: (Vector3::zeros(), 0.0),
             rejected_values: 0,
+            camera_heartbeat_us: BTreeMap::new(),
             out: Vec::new(),
         }
     }
@@ -332,6 +335,7 @@ impl Autopilot {
     /// Forgets channel `i` (its peer is gone): its rates and the partners heard on it.
     pub fn forget_channel(&mut self, i: usize) {
         self.streams.forget(i);
+        self.camera_heartbeat_us.remove(&Dest::Peer(i));
         self.partners.retain(|_, d| *d != Dest::Peer(i));
     }
 
@@ -371,7 +375,13 @@ impl Autopilot {
                     if let Some(m) = m {
                         self.out.push((dest, Out::Msg(m)));
                     }
-                    if id == apm::HEARTBEAT_DATA::ID {
+                    // The camera's heartbeat rides on the autopilot's, at 1 Hz whatever rate
+                    // a client asked of the autopilot's.
+                    let last = self.camera_heartbeat_us.get(&dest).copied();
+                    if id == apm::HEARTBEAT_DATA::ID
+                        && last.is_none_or(|l| now >= l.saturating_add(999_000))
+                    {
+                        self.camera_heartbeat_us.insert(dest, now);
                         self.out
                             .push((dest, Out::Camera(telemetry::camera_heartbeat())));
                     }

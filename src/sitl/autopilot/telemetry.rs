@@ -87,10 +87,11 @@ impl Autopilot {
                     | S::MAV_SYS_STATUS_AHRS
                     | S::MAV_SYS_STATUS_SENSOR_BATTERY
                     | S::MAV_SYS_STATUS_PREARM_CHECK;
-                // No GPS and no fence present (MAVProxy reads an enabled, unhealthy GEOFENCE bit
-                // as a breach); everything present is healthy, the pre-arm check only once the
-                // vehicle could fly a mission (it has an origin).
-                let mut health = sensors;
+                // No GPS and no fence present; everything present is healthy, the pre-arm check
+                // only once the vehicle could fly a mission (it has an origin). As ArduPilot,
+                // GEOFENCE is healthy (no breach) although absent: MAVProxy announces "fence
+                // breach" when that health bit is clear.
+                let mut health = sensors | S::MAV_SYS_STATUS_GEOFENCE;
                 if !self.origin_known {
                     health.remove(S::MAV_SYS_STATUS_PREARM_CHECK);
                 }
