@@ -102,7 +102,7 @@ pub fn world_map(prepared: &Prepared, record: &WorldRecord, planner: &str) -> Pl
             .map_or(0.0, |c| c.realised);
     let mut p = Plot::new(
         format!(
-            "World {} (seed {}): where {planner} lost most",
+            "World {} (seed {}): {planner}'s choice against the best realised",
             record.index, record.world_seed
         ),
         "x (east) [m]",
