@@ -77,6 +77,9 @@ pub struct SitlArgs {
     /// Probability of flipping a bit in a frame, each direction.
     #[arg(long, default_value_t = 0.0)]
     link_corrupt: f64,
+    /// Cut every link START:DURATION wall seconds after start (all frames lost both ways).
+    #[arg(long)]
+    link_blackout: Option<String>,
     /// Schedule an odometry reset (VIO relocalisation) at this virtual time (s).
     #[arg(long)]
     odometry_reset_at: Option<f64>,
@@ -212,6 +215,19 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let signing_key = args.signing_key.as_deref().map(signing_key).transpose()?;
+    let blackout_s = match &args.link_blackout {
+        Some(s) => {
+            let (a, b) = parse_delay(s).with_context(|| format!("--link-blackout {s}"))?;
+            // parse_delay reads milliseconds; these are seconds.
+            let (a, b) = (a * 1e3, b * 1e3);
+            anyhow::ensure!(
+                a >= 0.0 && b > 0.0,
+                "--link-blackout {s}: START:DURATION, both in seconds, DURATION > 0"
+            );
+            Some((a, b))
+        }
+        None => None,
+    };
     if let Some(t) = args.max_time {
         anyhow::ensure!(t.is_finite() && t > 0.0, "--max-time {t} must be positive");
     }
@@ -227,6 +243,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         impair_in: impair,
         impair_out: impair,
         odometry_reset_at_s: args.odometry_reset_at,
+        blackout_s,
     };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -68,6 +68,8 @@ pub struct SitlConfig {
     pub impair_out: ImpairParams,
     /// Virtual time of an odometry reset (overrides the world's).
     pub odometry_reset_at_s: Option<f64>,
+    /// A link cut: (start, duration) in wall seconds after start, every frame lost both ways.
+    pub blackout_s: Option<(f64, f64)>,
 }
 
 impl SitlConfig {
@@ -85,6 +87,7 @@ impl SitlConfig {
             impair_in: ImpairParams::default(),
             impair_out: ImpairParams::default(),
             odometry_reset_at_s: None,
+            blackout_s: None,
         }
     }
 }
@@ -640,8 +643,17 @@ pub async fn run(config: SitlConfig, shutdown: CancellationToken) -> Result<RunR
     let mut paced_origin_wall = start;
     let mut tcp_conns: BTreeMap<u64, usize> = BTreeMap::new();
     let mut last_silence_check = start;
+    let mut blackout = config.blackout_s;
     loop {
         let now_s = start.elapsed().as_secs_f64();
+        if let Some((at, len)) = blackout
+            && now_s >= at
+        {
+            tracing::info!(seconds = len, "link blackout: every frame lost both ways");
+            net.impair_in.blackout_until(at + len);
+            net.impair_out.blackout_until(at + len);
+            blackout = None;
+        }
         // 1. Everything received so far (bounded per turn), in arrival order over all links.
         let mut handled = 0;
         while handled < 512 {

@@ -194,6 +194,9 @@ def test_hostile_frames_do_not_stop_the_replies(make_sitl):
         m.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 1e30, 0, 0, 0, 0, 0)
         m.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0b100111000111, 0, 0, 0, float("nan"), 0, 0, 0, 0, 0, float("nan"), 0)
         m.mav.command_long_send(1, 1, 31999, 0, 0, 0, 0, 0, 0, 0, 0)
+        # Keep reading, so this client's own socket buffer does not overflow and drop the reply.
+        while m.recv_msg() is not None:
+            pass
     t0 = time.monotonic()
     assert command(m, mav.MAV_CMD_REQUEST_MESSAGE, 148, timeout=5) == MAV_RESULT_ACCEPTED
     assert wait(m, "AUTOPILOT_VERSION", 5) is not None
@@ -207,3 +210,25 @@ def test_hostile_frames_do_not_stop_the_replies(make_sitl):
             hbs += 1
     assert 0 < hbs <= 550, hbs
     assert s.alive()
+
+
+def test_a_five_second_link_cut_leaves_the_vehicle_holding(make_sitl):
+    from mavhelpers import arm, set_mode, takeoff, wait_altitude
+
+    s = make_sitl(extra=["--link-blackout", "3:5"])
+    m = s.client
+    assert set_mode(m, "GUIDED") == MAV_RESULT_ACCEPTED
+    assert arm(m) == MAV_RESULT_ACCEPTED
+    assert takeoff(m, 10) == MAV_RESULT_ACCEPTED
+    before = wait_altitude(m, 10.0, 0.5, 20)
+    assert before is not None
+    # The cut: nothing arrives for a while, then telemetry resumes.
+    deadline = time.monotonic() + 20
+    while m.recv_match(blocking=True, timeout=1.0) is not None:
+        assert time.monotonic() < deadline, "no cut happened"
+    assert wait(m, "HEARTBEAT", 15, lambda h: h.get_srcComponent() == 1) is not None
+    hb = wait(m, "HEARTBEAT", 5, lambda h: h.get_srcComponent() == 1)
+    assert mavutil.mode_string_v10(hb) == "GUIDED" and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    after = wait(m, "LOCAL_POSITION_NED", 5)
+    assert abs(after.z - before.z) < 0.5 and abs(after.x - before.x) < 0.5 and abs(after.y - before.y) < 0.5
+    assert command(m, mav.MAV_CMD_REQUEST_MESSAGE, 148) == MAV_RESULT_ACCEPTED
