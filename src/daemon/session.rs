@@ -381,6 +381,11 @@ impl Session {
             self.on_heartbeat(src_sys, src_comp, hb, now_us, &mut a);
             return a;
         }
+        // Commands to us may come from any system (a ground station through the routing).
+        if let MavMessage::COMMAND_LONG(c) = msg {
+            self.on_command(src_sys, src_comp, c, &mut a);
+            return a;
+        }
         if self.sysid != Some(src_sys) {
             return a;
         }
@@ -448,7 +453,6 @@ impl Session {
                 Err(e) => self.bad_value("GPS_GLOBAL_ORIGIN", now_us, e.to_string()),
             },
             MavMessage::COMMAND_ACK(ack) => self.on_command_ack(src_comp, ack, now_us, &mut a),
-            MavMessage::COMMAND_LONG(c) => self.on_command(src_sys, src_comp, c, &mut a),
             MavMessage::MISSION_CURRENT(mc) => {
                 self.mission_total = mc.total;
                 if self.mission_current != mc.seq {

@@ -23,7 +23,7 @@ from pymavlink import mavutil  # noqa: E402
 mav = mavutil.mavlink
 GOAL = (50.0, 40.0)
 T2 = [(200, -60), (-20, -60), (-20, -20), (30, -20), (30, 40), (50, 40)]
-SPEED = 20.0
+SPEED = 8.0
 
 
 def free_udp_port():
@@ -121,16 +121,17 @@ def test_the_daemon_plans_at_the_survey_end_and_flies_t2_to_the_goal(pair):
     assert decision.text.startswith("sightline: T2 chosen"), decision.text
     assert wait_daemon_heartbeat(m) is not None, "the daemon's heartbeat reaches the GCS"
     # The daemon's upload, then AUTO: download what the vehicle holds.
-    time.sleep(2.0)
+    auto = mh.wait(m, "HEARTBEAT", 30.0, lambda h: h.get_srcComponent() == 1 and h.custom_mode == 3)
+    assert auto is not None, "the daemon put the vehicle in AUTO"
     items = mh.download(m)
     assert len(items) == len(T2) + 1
     for it, (e, n) in zip(items[1:], T2):
         east, north = mh.latlon_to_enu(org, it.x * 1e-7, it.y * 1e-7)
         # Map → odometry correction at the planning point: metres, not tens of metres.
         assert math.hypot(east - e, north - n) < 10.0, (it.seq, east, north, e, n)
-    last = len(items) - 1
-    reached = mh.wait(m, "MISSION_ITEM_REACHED", 200.0, lambda r: r.seq == last)
-    assert reached is not None, "the plan was flown to its last item"
+    # Re-uploads of the remaining items renumber them, so the daemon says when the last is reached.
+    done = mh.wait(m, "STATUSTEXT", 200.0, lambda s: "goal reached" in s.text)
+    assert done is not None, "the plan was flown to its last item"
     sim = mh.wait(m, "SIM_STATE", 10.0)
     east, north = mh.latlon_to_enu(org, sim.lat_int * 1e-7, sim.lon_int * 1e-7)
     assert math.hypot(east - GOAL[0], north - GOAL[1]) < 8.0, (east, north)
@@ -155,7 +156,15 @@ def test_user_1_asks_the_daemon_to_plan(pair):
     wait_origin(m)
     # Before any landmark is mapped the daemon refuses, saying why.
     m.mav.command_long_send(1, 195, mav.MAV_CMD_USER_1, 0, 0, 0, 0, 0, 0, 0, 0)
-    ack = mh.wait(m, "COMMAND_ACK", 20.0, lambda a: a.command == mav.MAV_CMD_USER_1)
+    ack = why = None
+    deadline = time.monotonic() + 20.0
+    while (ack is None or why is None) and time.monotonic() < deadline:
+        msg = m.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.5)
+        if msg is None:
+            continue
+        if msg.get_type() == "COMMAND_ACK" and msg.command == mav.MAV_CMD_USER_1:
+            ack = msg
+        elif msg.get_type() == "STATUSTEXT" and "cannot plan" in msg.text:
+            why = msg
     assert ack is not None and ack.result == mh.MAV_RESULT_DENIED
-    why = mh.wait(m, "STATUSTEXT", 10.0, lambda s: "cannot plan" in s.text)
-    assert why is not None and "no map yet" in why.text
+    assert why is not None and "no map yet" in why.text, why
