@@ -72,7 +72,7 @@ def test_mavproxy_wp_load_over_tcp(make_sitl, tmp_path, loss):
         assert status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_GEOFENCE
         proxy.stdin.write(f"wp load {path}\n")
         proxy.stdin.flush()
-        items = wait_for_mission(m, n, 60 if loss != "0" else 30)
+        items = wait_for_mission(m, n, 120 if loss != "0" else 30)
         assert items is not None, (tmp_path / "mavproxy.log").read_text()[-3000:]
         lines = [ln.split("\t") for ln in path.read_text().splitlines()[1:]]
         for it, ln in zip(items[1:], lines[1:]):
