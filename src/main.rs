@@ -47,6 +47,7 @@ fn main() -> ExitCode {
         Command::Solve(args) => cli::solve::run(args),
         Command::Bench(cli::BenchCommand::Smoother(args)) => cli::bench_smoother::run(args),
         Command::Bench(cli::BenchCommand::Planner(args)) => cli::bench_planner::run(args),
+        Command::Bench(cli::BenchCommand::Daemon(args)) => cli::bench_daemon::run(args),
         Command::Scenario(args) => cli::scenario::run(args),
         Command::Sitl(args) => cli::sitl::run(args),
         Command::Candidates(cmd) => cli::candidates::run(cmd),

@@ -1,5 +1,6 @@
 //! One module per subcommand: clap arguments, validation, and the call into the library.
 
+pub mod bench_daemon;
 pub mod bench_planner;
 pub mod bench_smoother;
 pub mod candidates;
@@ -19,4 +20,6 @@ pub enum BenchCommand {
     Smoother(bench_smoother::BenchSmootherArgs),
     /// 1,000 candidates × 30 steps on a seeded map; fast path against naive re-factorisation.
     Planner(bench_planner::BenchPlannerArgs),
+    /// Demo flights on both worlds: odometry → estimate latency, planning, CPU, memory.
+    Daemon(bench_daemon::BenchDaemonArgs),
 }

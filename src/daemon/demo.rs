@@ -179,6 +179,8 @@ pub struct DaemonSide {
     /// Wall ms from a trigger to the first MISSION_COUNT after it.
     pub trigger_to_count_ms: Vec<f64>,
     trigger_started: Option<Instant>,
+    /// Wall ms the pipeline took on each odometry sample (keyframe updates included).
+    pub odometry_ms: Vec<f64>,
     /// The latest odometry sample seen.
     pub last_odometry: Option<crate::mav::adapter::OdometrySample>,
 }
@@ -208,6 +210,7 @@ impl DaemonSide {
             plan_ms: Vec::new(),
             trigger_to_count_ms: Vec::new(),
             trigger_started: None,
+            odometry_ms: Vec::new(),
             last_odometry: None,
         })
     }
@@ -246,7 +249,11 @@ impl DaemonSide {
             if is_plan {
                 self.trigger_started = Some(t0);
             }
+            let is_odometry = matches!(input, Input::Odometry(_));
             let outs = self.pipeline.handle(input);
+            if is_odometry {
+                self.odometry_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
             if is_plan {
                 self.plan_ms.push(t0.elapsed().as_secs_f64() * 1e3);
             }
