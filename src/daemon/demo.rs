@@ -14,7 +14,7 @@ use super::library::{load_library, planner_params};
 use super::pipeline::{Decision, Input, Output, Pipeline};
 use super::qgc_wpl;
 use super::session::Session;
-use super::tlog::{TlogWriter, frame_bytes};
+use super::tlog::TlogWriter;
 use crate::estimation::smoother::SmootherParams;
 use crate::mav::dialect::{DialectMessage, MavMessage};
 use crate::mav::frame::{DecodeEvent, Frame, FrameDecoder, FrameEncoder};
@@ -220,7 +220,7 @@ impl DaemonSide {
         let mut out = Vec::new();
         for f in decode_all(&mut self.dec, bytes) {
             if let Some(t) = self.tlog.as_mut() {
-                t.write(now_us, &frame_bytes(&f))?;
+                t.write(now_us, &f.to_bytes())?;
             }
             let a = self.session.on_frame(&f, now_us);
             out.extend(self.apply(a, now_us)?);
@@ -482,14 +482,12 @@ pub fn run(opts: &DemoOptions) -> Result<DemoReport, DaemonError> {
     })?;
     let mapper = daemon.pipeline.mapper_mut();
     let cov: Matrix3<f64> = mapper.current_position_covariance()?;
-    let correction = mapper.correction();
     let odom_now = daemon
         .last_odometry
         .as_ref()
         .map(|s| s.p_world_m)
         .unwrap_or_default();
     let est = daemon.pipeline.correction().odom_to_map(&odom_now);
-    let _ = correction;
     let e = truth.p_world - est;
     let nees = cov
         .try_inverse()

@@ -17,10 +17,10 @@ use super::library::{load_library, planner_params};
 use super::pipeline::{Input, Output, Pipeline};
 use super::qgc_wpl;
 use super::session::{Actions, Session, SessionStats};
-use super::tlog::{TlogWriter, frame_bytes};
+use super::tlog::TlogWriter;
 use crate::estimation::smoother::SmootherParams;
 use crate::mav::dialect::DialectMessage;
-use crate::mav::frame::{DecodeEvent, Frame, FrameDecoder, FrameEncoder};
+use crate::mav::frame::{DecodeEvent, FrameDecoder, FrameEncoder};
 use crate::mav::transport::{Endpoint, PeerId, UdpLink};
 use crate::perception::IdentificationMode;
 
@@ -245,7 +245,7 @@ pub async fn run(opts: RunOptions, shutdown: CancellationToken) -> Result<RunSum
                         DecodeEvent::Frame(f) => {
                             summary.frames_in += 1;
                             if let Some(t) = tlog.as_mut() {
-                                t.write(epoch_us(), &frame_bytes(&f))?;
+                                t.write(epoch_us(), &f.to_bytes())?;
                             }
                             let a = session.on_frame(&f, now_us());
                             all.send.extend(a.send);
@@ -314,13 +314,4 @@ async fn send_one(
     }
     summary.frames_out += conn.send(&b).await;
     Ok(())
-}
-
-/// A decoded frame, for tests that feed the session directly.
-pub fn frame_of(bytes: &[u8]) -> Option<Frame> {
-    let mut d = FrameDecoder::new();
-    d.decode_datagram(bytes).into_iter().find_map(|e| match e {
-        DecodeEvent::Frame(f) => Some(*f),
-        _ => None,
-    })
 }

@@ -5,44 +5,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use super::DaemonError;
-use crate::mav::dialect;
-use crate::mav::frame::{Frame, FrameDecoder, STX_V1, STX_V2, crc_x25};
-use mavlink::MavlinkVersion;
-
-/// The bytes of a received frame exactly as they were on the wire (header, payload as received,
-/// checksum, signature).
-pub fn frame_bytes(f: &Frame) -> Vec<u8> {
-    let h = &f.header;
-    let n = f.payload.len();
-    let mut out = Vec::with_capacity(12 + n + 13);
-    match h.version {
-        MavlinkVersion::V1 => {
-            out.extend_from_slice(&[STX_V1, n as u8, h.seq, h.sysid, h.compid, h.msg_id as u8]);
-        }
-        MavlinkVersion::V2 => {
-            let id = h.msg_id.to_le_bytes();
-            out.extend_from_slice(&[
-                STX_V2,
-                n as u8,
-                h.incompat_flags,
-                h.compat_flags,
-                h.seq,
-                h.sysid,
-                h.compid,
-                id[0],
-                id[1],
-                id[2],
-            ]);
-        }
-    }
-    out.extend_from_slice(&f.payload);
-    let crc = crc_x25(&out[1..], dialect::crc_extra(h.msg_id).unwrap_or(0));
-    out.extend_from_slice(&crc.to_le_bytes());
-    if let Some(sig) = &f.signature {
-        out.extend_from_slice(sig);
-    }
-    out
-}
+use crate::mav::frame::{Frame, FrameDecoder, STX_V1, STX_V2};
 
 /// Appends frames to a `.tlog`.
 pub struct TlogWriter {
@@ -161,7 +124,7 @@ mod tests {
         let mut bytes = Vec::new();
         let mut frames = Vec::new();
         for i in 0..5u32 {
-            let m: dialect::DialectMessage = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            let m: crate::mav::dialect::DialectMessage = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
                 custom_mode: i,
                 ..Default::default()
             })
@@ -171,7 +134,7 @@ mod tests {
                 Some(DecodeEvent::Frame(f)) => *f,
                 other => panic!("{other:?}"),
             };
-            assert_eq!(frame_bytes(&f), b, "received bytes are reproduced exactly");
+            assert_eq!(f.to_bytes(), b, "received bytes are reproduced exactly");
             bytes.extend_from_slice(&(1000 * u64::from(i)).to_be_bytes());
             bytes.extend_from_slice(&b);
             frames.push(f);
