@@ -45,7 +45,9 @@ def test_mavproxy_wp_load_over_tcp(make_sitl, tmp_path, loss):
     n = 2 + len(SQUARE) + 1
     log = open(tmp_path / "mavproxy.log", "w")
     # --cmd runs before MAVProxy has found the vehicle; the load is typed on its console once its
-    # heartbeat has come through the vehicle's routing to this ground station.
+    # heartbeat has come through the vehicle's routing to this ground station and it has printed
+    # "online system 1". MAVProxy keeps one mission per vehicle, so a load typed before it knows
+    # the vehicle goes to another system's list (seen in CI under loss: "Request for bad 0 (max 0)").
     proxy = subprocess.Popen(
         [
             sys.executable,
@@ -59,6 +61,7 @@ def test_mavproxy_wp_load_over_tcp(make_sitl, tmp_path, loss):
         stdout=log,
         stderr=subprocess.STDOUT,
         text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
         hb = None
@@ -70,9 +73,21 @@ def test_mavproxy_wp_load_over_tcp(make_sitl, tmp_path, loss):
         assert hb is not None, "MAVProxy's heartbeat did not reach the ground station"
         status = wait(m, "SYS_STATUS", 5)
         assert status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_GEOFENCE
-        proxy.stdin.write(f"wp load {path}\n")
-        proxy.stdin.flush()
-        items = wait_for_mission(m, n, 120 if loss != "0" else 30)
+        logged = lambda: (tmp_path / "mavproxy.log").read_text()  # noqa: E731
+        deadline = time.monotonic() + 60
+        while "online system 1" not in logged() and time.monotonic() < deadline:
+            m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+        assert "online system 1" in logged(), logged()[-3000:]
+        # MAVProxy sends MISSION_COUNT once and never again; under loss it can be lost, or the
+        # vehicle can cancel after its retries, as it would for a person at the console, who then
+        # types the load again. Three tries.
+        items = None
+        for _ in range(3 if loss != "0" else 1):
+            proxy.stdin.write(f"wp load {path}\n")
+            proxy.stdin.flush()
+            items = wait_for_mission(m, n, 45 if loss != "0" else 30)
+            if items is not None:
+                break
         assert items is not None, (tmp_path / "mavproxy.log").read_text()[-3000:]
         lines = [ln.split("\t") for ln in path.read_text().splitlines()[1:]]
         for it, ln in zip(items[1:], lines[1:]):
