@@ -121,6 +121,45 @@ pub fn parse(file: &str, text: &str) -> Result<Vec<MISSION_ITEM_INT_DATA>, Daemo
     Ok(items)
 }
 
+/// Writes items as a QGC WPL 110 text, the inverse of [`parse`] (lat/lon of global frames in
+/// degrees to 8 decimals, the 1.1 mm of degE7).
+pub fn format(items: &[MISSION_ITEM_INT_DATA]) -> String {
+    let mut out = format!("{HEADER}\n");
+    for (i, it) in items.iter().enumerate() {
+        #[allow(deprecated)]
+        let global = matches!(
+            it.frame,
+            MavFrame::MAV_FRAME_GLOBAL
+                | MavFrame::MAV_FRAME_GLOBAL_INT
+                | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+                | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+                | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT
+                | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
+        );
+        let (x, y) = if global {
+            (
+                format!("{:.8}", f64::from(it.x) * 1e-7),
+                format!("{:.8}", f64::from(it.y) * 1e-7),
+            )
+        } else {
+            (it.x.to_string(), it.y.to_string())
+        };
+        out.push_str(&format!(
+            "{i}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\t{x}\t{y}\t{:.3}\t{}\n",
+            it.current,
+            it.frame as u8,
+            it.command as u16,
+            it.param1,
+            it.param2,
+            it.param3,
+            it.param4,
+            it.z,
+            it.autocontinue
+        ));
+    }
+    out
+}
+
 /// Reads a QGC WPL 110 file.
 pub fn load(path: &std::path::Path) -> Result<Vec<MISSION_ITEM_INT_DATA>, DaemonError> {
     let name = path.display().to_string();
@@ -142,6 +181,13 @@ mod tests {
         assert_eq!(items[1].command, MavCmd::MAV_CMD_NAV_TAKEOFF);
         assert_eq!(items[2].frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT);
         assert_eq!(items[2].x, 327_765_197);
+    }
+
+    #[test]
+    fn format_is_the_inverse_of_parse() {
+        let items = parse("survey", SURVEY).unwrap();
+        let again = parse("again", &format(&items)).unwrap();
+        assert_eq!(items, again);
     }
 
     #[test]
