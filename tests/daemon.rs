@@ -68,6 +68,23 @@ fn viewpoint_chooses_t2_and_flies_it_to_the_goal_on_both_worlds() {
             o.true_goal_error_m < 3.0 * o.final_sqrt_trace_m + 2.0,
             "{name}: {o:?}"
         );
+        // The flown T2 re-identified on the way back, and the figure shows it with the
+        // marginals' ellipses, which shrink after that closure at the survey's start.
+        assert!(
+            !r.reidentified_xy.is_empty(),
+            "{name}: no re-identification flown"
+        );
+        assert!(
+            r.ellipses_xy.len() >= 10,
+            "{name}: {} ellipses",
+            r.ellipses_xy.len()
+        );
+        let w = World::load(&world(name)).unwrap();
+        let svg = demo::figure(&r, &w);
+        assert!(
+            svg.contains("re-identified") && svg.contains("3σ"),
+            "{name}: figure legend"
+        );
         // The prediction for the chosen path is close to what the flight ended with.
         let rel = (o.final_sqrt_trace_m - t2.predicted_sqrt_trace_m).abs() / o.final_sqrt_trace_m;
         assert!(

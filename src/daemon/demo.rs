@@ -120,6 +120,73 @@ pub struct DemoReport {
     /// The estimate at each keyframe (map frame), for figures.
     #[serde(skip)]
     pub estimate_xy: Vec<[f64; 2]>,
+    /// Every few keyframes: the estimate and its horizontal position covariance (m²) from the
+    /// final smoother's marginals, for figures.
+    #[serde(skip)]
+    pub ellipses_xy: Vec<PositionEllipse>,
+    /// Keyframes (estimate, map frame) where a landmark came back under a track id it had
+    /// before, after a gap: the re-identifications that closed loops, for figures.
+    #[serde(skip)]
+    pub reidentified_xy: Vec<[f64; 2]>,
+}
+
+/// Keyframes apart that make a sighting of a known track a re-identification rather than the
+/// same pass (10 keyframes = 20 m at the default spacing).
+const REID_GAP_KEYFRAMES: u64 = 10;
+
+/// The keyframes where a landmark was seen again under its track id after at least
+/// [`REID_GAP_KEYFRAMES`] without it.
+fn reidentifications(p: &Pipeline) -> Vec<[f64; 2]> {
+    let mapper = p.mapper();
+    let est = mapper.smoother().estimate();
+    let mut at = std::collections::BTreeSet::new();
+    for l in mapper.preserved().landmarks() {
+        let mut poses: Vec<u64> = mapper
+            .preserved()
+            .poses(l)
+            .iter()
+            .map(|k| k.index)
+            .collect();
+        poses.sort_unstable();
+        at.extend(
+            poses
+                .windows(2)
+                .filter(|w| w[1] - w[0] >= REID_GAP_KEYFRAMES)
+                .map(|w| w[1]),
+        );
+    }
+    at.into_iter()
+        .filter_map(|i| {
+            est.get::<crate::estimation::UavPose>(crate::estimation::Key::pose(i))
+                .ok()
+        })
+        .map(|u| [u.p_world.x, u.p_world.y])
+        .collect()
+}
+
+/// A keyframe's estimate (map frame, m) and horizontal position covariance (m²).
+pub type PositionEllipse = ([f64; 2], [[f64; 2]; 2]);
+
+/// About 30 keyframes along the flight with their marginal horizontal covariance.
+fn ellipses(p: &mut Pipeline) -> Result<Vec<PositionEllipse>, DaemonError> {
+    let n = p.mapper().num_keyframes() as u64;
+    let every = (n / 30).max(1);
+    let mut out = Vec::new();
+    for i in (0..n).step_by(every as usize) {
+        let key = crate::estimation::Key::pose(i);
+        let Ok(u) = p
+            .mapper()
+            .smoother()
+            .estimate()
+            .get::<crate::estimation::UavPose>(key)
+        else {
+            continue;
+        };
+        let c = [u.p_world.x, u.p_world.y];
+        let cov = p.mapper_mut().position_covariance(key)?;
+        out.push((c, [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]]));
+    }
+    Ok(out)
 }
 
 /// The daemon configuration the demo runs for `world`: the shipped file (or `base`) with the
@@ -495,6 +562,8 @@ pub fn run(opts: &DemoOptions) -> Result<DemoReport, DaemonError> {
         .unwrap_or(f64::NAN);
     let goal = Vector3::from(cfg.planning.goal_m);
     let estimate_xy = keyframe_track(&daemon.pipeline);
+    let ellipses_xy = ellipses(&mut daemon.pipeline)?;
+    let reidentified_xy = reidentifications(&daemon.pipeline);
     let landmarks_xy = daemon
         .pipeline
         .mapper()
@@ -553,6 +622,8 @@ pub fn run(opts: &DemoOptions) -> Result<DemoReport, DaemonError> {
         truth_xy,
         estimate_xy,
         landmarks_xy,
+        ellipses_xy,
+        reidentified_xy,
     })
 }
 
@@ -569,7 +640,7 @@ fn keyframe_track(p: &Pipeline) -> Vec<[f64; 2]> {
 
 /// The demo's figure: the flown path (truth), the estimate, the landmarks, the goal.
 pub fn figure(report: &DemoReport, world: &World) -> String {
-    use crate::scenario::svg::{Line, Markers, Plot, Shape};
+    use crate::scenario::svg::{Ellipse, Line, Markers, Plot, Shape};
     let mut plot = Plot::new(
         format!(
             "sightline demo: {} ({:?}), chose {}",
@@ -598,6 +669,28 @@ pub fn figure(report: &DemoReport, world: &World) -> String {
         color: "#1f77b4".into(),
         width: 1.5,
         dash: Some("5,3".into()),
+    });
+    plot.ellipses = report
+        .ellipses_xy
+        .iter()
+        .map(|(c, cov)| Ellipse {
+            center: (c[0], c[1]),
+            covariance: *cov,
+            sigmas: 3.0,
+            color: "#1f77b4".into(),
+        })
+        .collect();
+    plot.ellipse_label = Some("3σ (final marginals)".into());
+    plot.markers.push(Markers {
+        label: Some("re-identified".into()),
+        points: report
+            .reidentified_xy
+            .iter()
+            .map(|p| (p[0], p[1]))
+            .collect(),
+        shape: Shape::Circle,
+        color: "#ff7f0e".into(),
+        size: 6.0,
     });
     plot.markers.push(Markers {
         label: Some("landmarks".into()),

@@ -177,6 +177,11 @@ impl Mapper {
         &self.smoother
     }
 
+    /// Every observation's (keyframe, landmark) pair: the preserved lines of sight.
+    pub fn preserved(&self) -> &LosStore {
+        &self.preserved
+    }
+
     /// The latest keyframe's key.
     pub fn current_pose_key(&self) -> Option<Key> {
         self.keyframes
@@ -207,6 +212,11 @@ impl Mapper {
     /// Position covariance (ENU, m²) of the latest keyframe.
     pub fn current_position_covariance(&mut self) -> Result<Matrix3<f64>, DaemonError> {
         let key = self.current_pose_key().ok_or(DaemonError::NoMap)?;
+        self.position_covariance(key)
+    }
+
+    /// Position covariance (ENU, m²) of keyframe `key` from the smoother's marginals.
+    pub fn position_covariance(&mut self, key: Key) -> Result<Matrix3<f64>, DaemonError> {
         let c = self.smoother.marginal_covariance(key)?;
         Ok(Matrix3::from_fn(|i, j| c[(i, j)]))
     }
