@@ -89,7 +89,14 @@ pub struct Keyframer {
     /// Recent samples of the current segment, oldest first, for interpolation.
     recent: VecDeque<OdomPose>,
     next_index: u64,
+    /// Added to the vehicle's clock so that the map's time runs on across reboots.
+    clock_offset_s: f64,
+    /// The last sample's time on the vehicle's clock.
+    last_vehicle_time_s: Option<f64>,
 }
+
+/// The map's time after a reboot starts this long after the last sample before it (s).
+const REBOOT_TIME_STEP_S: f64 = 1e-3;
 
 fn wrap(a: f64) -> f64 {
     crate::estimation::geometry::wrap_angle(a)
@@ -108,10 +115,19 @@ impl Keyframer {
             segment: 0,
             recent: VecDeque::new(),
             next_index: 0,
+            clock_offset_s: 0.0,
+            last_vehicle_time_s: None,
         }
     }
 
-    /// The odometry pose of a sample.
+    /// The map's time (s) of a vehicle timestamp: the vehicle's clock plus the offset that keeps
+    /// the map's time running on across the vehicle's reboots. A detection stamped before a
+    /// reboot but received after it is taken as after it.
+    pub fn map_time(&self, vehicle_time_s: f64) -> f64 {
+        vehicle_time_s + self.clock_offset_s
+    }
+
+    /// The odometry pose of a sample (its time on the map's clock).
     pub fn odom_pose(&self, s: &OdometrySample) -> OdomPose {
         let (roll, pitch, _) = s.r_world_body.euler_angles();
         let mut pose = UavPose::new(s.p_world_m, s.yaw_rad());
@@ -122,7 +138,7 @@ impl Keyframer {
             .pose_covariance
             .map(|c| [c[(0, 0)], c[(1, 1)], c[(2, 2)], c[(5, 5)]]);
         OdomPose {
-            time_s: s.time_s,
+            time_s: self.map_time(s.time_s),
             pose,
             variances,
             segment: self.segment,
@@ -218,10 +234,16 @@ impl Keyframer {
         let reset = self.reset_counter.is_some_and(|r| r != s.reset_counter);
         // A clock that jumps back by more than a second is a reboot: a new segment as at a
         // reset; a smaller step back is a duplicate or reordered frame.
-        let rebooted = self.last_sample.is_some_and(|l| s.time_s < l.time_s - 1.0);
-        if !reset && !rebooted && self.last_sample.is_some_and(|l| s.time_s <= l.time_s) {
+        let rebooted = self.last_vehicle_time_s.is_some_and(|l| s.time_s < l - 1.0);
+        if !reset && !rebooted && self.last_vehicle_time_s.is_some_and(|l| s.time_s <= l) {
             return SampleOutcome::Dropped(SampleDrop::NotNewer);
         }
+        if rebooted && let Some(last) = self.last_sample {
+            // The map's clock runs on: detections attach by time, and the keyframes before
+            // the reboot keep their times.
+            self.clock_offset_s = last.time_s + REBOOT_TIME_STEP_S - s.time_s;
+        }
+        self.last_vehicle_time_s = Some(s.time_s);
         self.reset_counter = Some(s.reset_counter);
         let mut out = Vec::new();
         if reset || rebooted {
@@ -269,7 +291,7 @@ impl Keyframer {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::mav::adapter::OdometryQuality;
     use nalgebra::{Matrix6, Rotation3};
@@ -386,6 +408,10 @@ mod tests {
             out.last().unwrap().link.unwrap().across_reset,
             "reboot bridged"
         );
+        // The map's clock runs on through the reboot: 0.1 s after it is just after 5.1 s.
+        let t = out.last().unwrap().odom.time_s;
+        assert!(t > 5.1 && t < 5.11, "{t}");
+        assert!((k.map_time(0.5) - (t + 0.4)).abs() < 1e-9);
         let mut failed = sample(0.2, 0.0, 0.0, 0.0, 0);
         failed.quality = OdometryQuality::Failed;
         assert_eq!(

@@ -244,7 +244,11 @@ impl Mapper {
 
     /// Takes one detection: attached now if its keyframe exists, else when the next keyframe
     /// comes. Returns the update when it was attached at once.
-    pub fn on_detection(&mut self, d: Detection) -> Result<Option<KeyframeUpdate>, DaemonError> {
+    pub fn on_detection(
+        &mut self,
+        mut d: Detection,
+    ) -> Result<Option<KeyframeUpdate>, DaemonError> {
+        d.time_s = self.keyframer.map_time(d.time_s);
         if d.range_m.is_none() {
             self.drop_one(DropReason::DetectionWithoutRange);
             return Ok(None);
@@ -540,5 +544,61 @@ impl Mapper {
         };
         let report = Planner::plan(&belief, candidates, goal_map, params)?;
         Ok((settle, report))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::daemon::config::{CameraConfig, KeyframeConfig, NoiseConfig};
+    use crate::daemon::keyframer::tests::sample;
+
+    fn mapper_with_keyframes() -> Mapper {
+        let mut m = Mapper::new(
+            KeyframeConfig::default(),
+            NoiseConfig::default(),
+            &CameraConfig::default(),
+            SmootherParams::default(),
+        );
+        for i in 0..10 {
+            m.on_odometry(&sample(f64::from(i), 2.0 * f64::from(i), 0.0, 0.0, 0))
+                .unwrap();
+        }
+        m
+    }
+
+    fn detection(t: f64, covariance: Option<Matrix3<f64>>) -> Detection {
+        Detection {
+            time_s: t,
+            track_id: 7,
+            camera_id: 0,
+            frame: DetectionFrame::Camera,
+            range_m: Some(20.0),
+            azimuth_rad: 0.1,
+            elevation_rad: -0.3,
+            covariance,
+            p_frame_m: None,
+            quality_percent: None,
+        }
+    }
+
+    #[test]
+    fn an_indefinite_detection_covariance_falls_back_to_the_configured_sigmas() {
+        let indefinite = Matrix3::new(0.25, 1.0, 0.0, 1.0, 0.25, 0.0, 0.0, 0.0, 1e-4);
+        assert!(indefinite.symmetric_eigenvalues().min() < 0.0);
+        let mut m = mapper_with_keyframes();
+        let fallback = m.noise_for(&detection(3.0, Some(indefinite))).unwrap();
+        let configured = m.noise_for(&detection(3.0, None)).unwrap();
+        assert_eq!(fallback, configured);
+        // And the detection is used, not dropped.
+        let u = m.on_detection(detection(3.0, Some(indefinite))).unwrap();
+        assert_eq!(u.map(|u| u.observations), Some(1));
+        assert!(m.drops().is_empty(), "{:?}", m.drops());
+        let l = m
+            .smoother()
+            .estimate()
+            .get::<crate::estimation::Point3>(Key::landmark(7))
+            .unwrap();
+        assert!(l.0.iter().all(|x| x.is_finite()), "{l:?}");
     }
 }

@@ -104,6 +104,8 @@ pub struct SessionStats {
     pub plan_requests: u64,
     /// Times the autopilot's heartbeat was lost.
     pub link_losses: u64,
+    /// Times the camera's heartbeat was lost (its LANDMARK_OBSERVATION feed stopped).
+    pub camera_losses: u64,
     /// Frames with values the adapter refused (NaN, infinite, out of range), by message.
     pub bad_values: BTreeMap<String, u64>,
     /// Frames we could not decode (the dialect does not know a value).
@@ -137,6 +139,9 @@ pub struct Session {
     link_up: bool,
     armed: bool,
     camera_compid: Option<u8>,
+    /// When the camera's heartbeat was last heard.
+    camera_last_us: Option<u64>,
+    camera_up: bool,
     fallback: bool,
     odometry_seen: bool,
     attitude: Option<(f64, f64, f64)>,
@@ -193,6 +198,8 @@ impl Session {
             link_up: false,
             armed: false,
             camera_compid: None,
+            camera_last_us: None,
+            camera_up: false,
             fallback: false,
             odometry_seen: false,
             attitude: None,
@@ -339,6 +346,12 @@ impl Session {
             );
             self.queue(Purpose::Stream(id), c);
         }
+        self.queue_landmark_stream();
+    }
+
+    fn queue_landmark_stream(&mut self) {
+        self.commands
+            .retain(|c| c.purpose != Purpose::Stream(LANDMARK_OBSERVATION_ID));
         let lm = if self.cfg.link.landmark_hz > 0.0 {
             (1e6 / self.cfg.link.landmark_hz) as f32
         } else {
@@ -537,6 +550,20 @@ impl Session {
         a: &mut Actions,
     ) {
         if hb.mavtype == MavType::MAV_TYPE_CAMERA && self.sysid == Some(sys) {
+            self.camera_last_us = Some(now_us);
+            if !self.camera_up {
+                self.camera_up = true;
+                if self.stats.camera_losses > 0 && self.camera_compid == Some(comp) {
+                    // Back after a loss: it may have rebooted and forgotten the interval.
+                    tracing::info!("camera back: asking for LANDMARK_OBSERVATION again");
+                    a.send.push(
+                        self.status(MavSeverity::MAV_SEVERITY_INFO, "sightline: camera back"),
+                    );
+                    if self.link_up {
+                        self.queue_landmark_stream();
+                    }
+                }
+            }
             if self.camera_compid != Some(comp) {
                 self.camera_compid = Some(comp);
                 // Ask the camera itself for its stream.
@@ -984,6 +1011,15 @@ impl Session {
         }
         if !self.link_up {
             return a;
+        }
+        if self.camera_up && self.camera_last_us.is_some_and(|t| now_us > t + timeout_us) {
+            self.camera_up = false;
+            self.stats.camera_losses += 1;
+            tracing::warn!("camera heartbeat lost: keyframes go on from odometry alone");
+            a.send.push(self.status(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "sightline: camera feed lost",
+            ));
         }
         // Origin: set it if the vehicle did not report one in time.
         if self.origin.is_none()
