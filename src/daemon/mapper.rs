@@ -583,6 +583,29 @@ mod tests {
     }
 
     #[test]
+    fn a_detection_at_the_camera_centre_is_dropped_and_the_map_is_kept() {
+        let mut m = mapper_with_keyframes();
+        m.on_detection(detection(3.0, None)).unwrap();
+        let before = m.smoother().estimate().clone();
+        // A new track at range 0: its landmark would sit at the camera centre, where bearing
+        // and elevation have no derivative (an indefinite, rank-deficient system).
+        let mut d = detection(4.0, None);
+        d.track_id = 8;
+        d.range_m = Some(0.0);
+        assert_eq!(m.on_detection(d).unwrap().map(|u| u.observations), None);
+        let dropped: u64 = [
+            DropReason::DetectionDegenerate,
+            DropReason::DetectionRejectedBySmoother,
+        ]
+        .iter()
+        .filter_map(|r| m.drops().get(r))
+        .sum();
+        assert_eq!(dropped, 1, "{:?}", m.drops());
+        assert_eq!(m.smoother().estimate(), &before, "the map is unchanged");
+        assert!(!m.smoother().estimate().contains(Key::landmark(8)));
+    }
+
+    #[test]
     fn an_indefinite_detection_covariance_falls_back_to_the_configured_sigmas() {
         let indefinite = Matrix3::new(0.25, 1.0, 0.0, 1.0, 0.25, 0.0, 0.0, 0.0, 1e-4);
         assert!(indefinite.symmetric_eigenvalues().min() < 0.0);

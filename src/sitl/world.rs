@@ -612,6 +612,13 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("toml"), "{err}");
+        // A key we do not know, and a value of the wrong type, each named.
+        let text = MINIMAL.replace("[goal]", "[camera]\nrange_metres = 30.0\n[goal]");
+        let err = World::from_toml(&text).unwrap_err().to_string();
+        assert!(err.contains("range_metres"), "{err}");
+        let text = MINIMAL.replace("lat_deg = 32.0", "lat_deg = \"north\"");
+        let err = World::from_toml(&text).unwrap_err().to_string();
+        assert!(err.contains("lat_deg") || err.contains("north"), "{err}");
     }
 
     #[test]
