@@ -606,6 +606,22 @@ mod tests {
     }
 
     #[test]
+    fn a_burst_of_detections_ahead_of_the_odometry_keeps_the_newest_and_counts_the_rest() {
+        let mut m = mapper_with_keyframes();
+        for i in 0..MAX_PENDING_DETECTIONS + 10 {
+            let mut d = detection(20.0 + i as f64 * 1e-3, None);
+            d.track_id = 100 + i as u32;
+            assert!(
+                m.on_detection(d).unwrap().is_none(),
+                "waits for its keyframe"
+            );
+        }
+        assert_eq!(m.drops().get(&DropReason::DetectionBurst), Some(&10));
+        assert_eq!(m.pending.len(), MAX_PENDING_DETECTIONS);
+        assert_eq!(m.pending[0].track_id, 110, "the oldest went first");
+    }
+
+    #[test]
     fn an_indefinite_detection_covariance_falls_back_to_the_configured_sigmas() {
         let indefinite = Matrix3::new(0.25, 1.0, 0.0, 1.0, 0.25, 0.0, 0.0, 0.0, 1e-4);
         assert!(indefinite.symmetric_eigenvalues().min() < 0.0);

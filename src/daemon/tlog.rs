@@ -145,5 +145,16 @@ mod tests {
         assert_eq!(recs[3].time_us, 3000);
         assert_eq!(recs[3].frame, frames[3]);
         assert_eq!(skipped, 0);
+
+        // A corrupted byte in the third frame's payload and the last frame cut short: the
+        // other frames are kept, the bad ones skipped and counted.
+        let rec = 8 + frames[0].to_bytes().len();
+        let mut bad = bytes[..5 * rec].to_vec();
+        bad[2 * rec + 8 + 12] ^= 0x55;
+        bad.truncate(5 * rec - 4);
+        let (recs, skipped) = read(&bad);
+        let kept: Vec<u64> = recs.iter().map(|r| r.time_us).collect();
+        assert_eq!(kept, vec![0, 1000, 3000], "{kept:?}");
+        assert!(skipped >= 2, "{skipped}");
     }
 }
