@@ -22,6 +22,8 @@ enum Command {
     Run(cli::daemon::RunArgs),
     /// A recorded flight (.tlog) through the daemon's pipeline again.
     Replay(cli::daemon::ReplayArgs),
+    /// A long flight under a bad link: survey, plan and goal cycles for hours of simulated time.
+    Soak(cli::soak::SoakArgs),
     /// Batch or incremental smoothing of a graph file (g2o or GTSAM formats).
     Solve(cli::solve::SolveArgs),
     /// Benchmarks: the smoother and the planner.
@@ -44,6 +46,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => cli::daemon::demo(args),
         Command::Run(args) => cli::daemon::run(args),
         Command::Replay(args) => cli::daemon::replay(args),
+        Command::Soak(args) => cli::soak::run(args),
         Command::Solve(args) => cli::solve::run(args),
         Command::Bench(cli::BenchCommand::Smoother(args)) => cli::bench_smoother::run(args),
         Command::Bench(cli::BenchCommand::Planner(args)) => cli::bench_planner::run(args),

@@ -11,6 +11,8 @@ use sightline::estimation::smoother::SmootherParams;
 use sightline::perception::IdentificationMode;
 use sightline::sitl::world::World;
 
+use super::procfs::{cpu_s, peak_rss_mb};
+
 /// Arguments.
 #[derive(clap::Args, Debug)]
 pub struct BenchDaemonArgs {
@@ -20,27 +22,6 @@ pub struct BenchDaemonArgs {
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
-}
-
-fn cpu_s() -> f64 {
-    // utime + stime of this process, in clock ticks (100 Hz on Linux).
-    std::fs::read_to_string("/proc/self/stat")
-        .ok()
-        .and_then(|s| {
-            let rest = s.rsplit_once(')')?.1.split_whitespace().collect::<Vec<_>>();
-            Some((rest.get(11)?.parse::<f64>().ok()? + rest.get(12)?.parse::<f64>().ok()?) / 100.0)
-        })
-        .unwrap_or(f64::NAN)
-}
-
-fn peak_rss_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            let l = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-            l.split_whitespace().nth(1)?.parse::<f64>().ok()
-        })
-        .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -96,7 +77,7 @@ pub fn run(args: BenchDaemonArgs) -> anyhow::Result<ExitCode> {
         "trigger_to_mission_count_ms": {"median": percentile(&count_ms, 0.5), "max": count_ms.last().copied().unwrap_or(f64::NAN)},
         "plan_ms_max": plan_ms.iter().copied().fold(f64::NAN, f64::max),
         "cpu_s_per_flight_min": cpu / (flown_s / 60.0),
-        "peak_rss_mb": peak_rss_mb(),
+        "peak_rss_mb": peak_rss_mb().unwrap_or(f64::NAN),
         "wall_s": wall0.elapsed().as_secs_f64(),
         "not_measured": "trigger_to_mission_count at 5,000 keyframes with 1,000 candidates; frames_dropped (in-process link drops none)",
     });
@@ -122,7 +103,7 @@ pub fn run(args: BenchDaemonArgs) -> anyhow::Result<ExitCode> {
         println!(
             "CPU {:.3} s per flight minute (SITL and daemon together), peak RSS {:.0} MB",
             cpu / (flown_s / 60.0),
-            peak_rss_mb()
+            peak_rss_mb().unwrap_or(f64::NAN)
         );
     }
     Ok(ExitCode::SUCCESS)

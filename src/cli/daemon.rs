@@ -12,7 +12,7 @@ use sightline::estimation::smoother::SmootherParams;
 use sightline::perception::IdentificationMode;
 use tokio_util::sync::CancellationToken;
 
-fn init_logs(verbose: bool) {
+pub(crate) fn init_logs(verbose: bool) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         tracing_subscriber::EnvFilter::new(if verbose { "info" } else { "warn" })
     });
@@ -23,7 +23,7 @@ fn init_logs(verbose: bool) {
         .try_init();
 }
 
-fn parse_mode(s: &str) -> anyhow::Result<IdentificationMode> {
+pub(crate) fn parse_mode(s: &str) -> anyhow::Result<IdentificationMode> {
     s.parse::<IdentificationMode>()
         .map_err(|e| anyhow::anyhow!("--planner {s:?}: {e}"))
 }

@@ -6,9 +6,11 @@ pub mod bench_smoother;
 pub mod candidates;
 pub mod daemon;
 pub mod evaluate;
+pub mod procfs;
 pub mod scenario;
 pub mod sitl;
 pub mod smoother_args;
+pub mod soak;
 pub mod solve;
 
 use clap::Subcommand;

@@ -20,6 +20,7 @@ use crate::mav::dialect::{DialectMessage, MavMessage};
 use crate::mav::frame::{DecodeEvent, Frame, FrameDecoder, FrameEncoder};
 use crate::perception::IdentificationMode;
 use crate::sitl::autopilot::{Autopilot, AutopilotOptions, Dest, Out};
+use crate::sitl::impair::{ImpairParams, Impairer};
 use crate::sitl::link::OutEncoder;
 use crate::sitl::sim::TruthSample;
 use crate::sitl::world::World;
@@ -27,7 +28,7 @@ use crate::sitl::world::World;
 /// The step of the virtual clock (µs).
 const STEP_US: u64 = 10_000;
 /// The vehicle hovers this long at the goal before the outcome is read (s).
-const SETTLE_AT_GOAL_S: f64 = 3.0;
+pub const SETTLE_AT_GOAL_S: f64 = 3.0;
 /// A demo flight that has not reached the goal by then has failed (virtual s).
 const MAX_FLIGHT_S: f64 = 2_000.0;
 
@@ -304,6 +305,11 @@ impl DaemonSide {
         Ok(out)
     }
 
+    /// What the daemon's frame decoder dropped (bad CRC, truncated, garbage, unknown ids).
+    pub fn decode_stats(&self) -> &crate::mav::frame::DecodeStats {
+        self.dec.stats()
+    }
+
     /// Flushes the tlog.
     pub fn finish(&mut self) -> Result<(), DaemonError> {
         if let Some(t) = self.tlog.as_mut() {
@@ -315,6 +321,34 @@ impl DaemonSide {
 
 /// What a fault hook may do with a message from the SITL to the daemon.
 pub type Hook<'a> = dyn FnMut(&mut Out, u64) -> bool + 'a;
+
+/// The two directions of an impaired in-process link (the SITL's [`Impairer`], seeded).
+#[derive(Debug)]
+pub struct FlightLink {
+    /// SITL → daemon.
+    pub to_daemon: Impairer<Vec<u8>>,
+    /// Daemon → SITL.
+    pub to_sitl: Impairer<Vec<u8>>,
+}
+
+/// The daemon's heartbeat as the SITL receives it, on the virtual clock.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct HeartbeatWatch {
+    /// Heartbeats received.
+    pub count: u64,
+    /// Virtual time of the last one (µs).
+    pub last_us: Option<u64>,
+    /// The longest gap between two of them (µs).
+    pub max_gap_us: u64,
+}
+
+impl HeartbeatWatch {
+    /// The longest gap so far, counting the silence since the last one up to `now_us` (s).
+    pub fn max_gap_s(&self, now_us: u64) -> f64 {
+        let open = self.last_us.map_or(now_us, |l| now_us.saturating_sub(l));
+        self.max_gap_us.max(open) as f64 * 1e-6
+    }
+}
 
 /// The SITL and the daemon wired in one process: real frames both ways on a virtual clock.
 pub struct Flight {
@@ -328,6 +362,12 @@ pub struct Flight {
     pub now_us: u64,
     /// Ground truth (world ENU) at the SIM_STATE rate.
     pub truth_xy: Vec<[f64; 2]>,
+    /// Loss, duplication and reordering between the two (none unless [`Self::impair`] was
+    /// called).
+    pub link: Option<FlightLink>,
+    /// The daemon's heartbeat as the SITL hears it.
+    pub heartbeats: HeartbeatWatch,
+    daemon_compid: u8,
 }
 
 impl Flight {
@@ -354,7 +394,37 @@ impl Flight {
             sitl_dec: FrameDecoder::new(),
             now_us: 0,
             truth_xy: Vec::new(),
+            link: None,
+            heartbeats: HeartbeatWatch::default(),
+            daemon_compid: cfg.link.compid,
         })
+    }
+
+    /// Puts `params` on both directions of the link, each direction its own random stream
+    /// from `seed` (as `sightline sitl --link-loss …` does on its sockets).
+    pub fn impair(&mut self, params: ImpairParams, seed: u64) {
+        self.link = Some(FlightLink {
+            to_daemon: Impairer::new(params, seed ^ 0x2222),
+            to_sitl: Impairer::new(params, seed ^ 0x1111),
+        });
+    }
+
+    /// Passes datagrams through one direction of the link: what is due now (these, unless lost
+    /// or held back, and any held back earlier that are due).
+    fn through(&mut self, to_sitl: bool, batch: Vec<Vec<u8>>) -> Vec<Vec<u8>> {
+        let Some(link) = self.link.as_mut() else {
+            return batch;
+        };
+        let now_s = self.now_us as f64 * 1e-6;
+        let imp = if to_sitl {
+            &mut link.to_sitl
+        } else {
+            &mut link.to_daemon
+        };
+        for d in batch {
+            imp.push(d, now_s);
+        }
+        imp.pop_due(now_s)
     }
 
     /// Frames `msg` from `sender` to the daemon (a ground station, a fault), returning what the
@@ -369,27 +439,36 @@ impl Flight {
         self.deliver(to_sitl, &mut |_, _| true)
     }
 
-    fn deliver(
-        &mut self,
-        mut to_sitl: Vec<Vec<u8>>,
-        hook: &mut Hook<'_>,
-    ) -> Result<(), DaemonError> {
+    fn deliver(&mut self, to_sitl: Vec<Vec<u8>>, hook: &mut Hook<'_>) -> Result<(), DaemonError> {
         let now_s = self.now_us as f64 * 1e-6;
+        let mut to_sitl = self.through(true, to_sitl);
         while !to_sitl.is_empty() {
-            let mut replies = Vec::new();
             for b in &to_sitl {
                 for f in decode_all(&mut self.sitl_dec, b) {
+                    if f.header.msg_id == 0 && f.header.compid == self.daemon_compid {
+                        let h = &mut self.heartbeats;
+                        if let Some(l) = h.last_us {
+                            h.max_gap_us = h.max_gap_us.max(self.now_us.saturating_sub(l));
+                        }
+                        h.last_us = Some(self.now_us);
+                        h.count += 1;
+                    }
                     self.ap.on_frame(Dest::Peer(0), &f, now_s);
                 }
             }
+            let mut to_daemon = Vec::new();
             for (_, mut o) in self.ap.take_out() {
                 if hook(&mut o, self.now_us)
                     && let Some(b) = self.wire.encode(&o)
                 {
-                    replies.extend(self.daemon.receive(&b, self.now_us)?);
+                    to_daemon.push(b);
                 }
             }
-            to_sitl = replies;
+            let mut replies = Vec::new();
+            for b in self.through(false, to_daemon) {
+                replies.extend(self.daemon.receive(&b, self.now_us)?);
+            }
+            to_sitl = self.through(true, replies);
         }
         Ok(())
     }
@@ -404,14 +483,18 @@ impl Flight {
         for t in &truths {
             self.truth_xy.push([t.p_world.x, t.p_world.y]);
         }
-        let mut to_sitl = Vec::new();
+        let mut to_daemon = Vec::new();
         for (d, mut o) in outs {
             if matches!(d, Dest::All | Dest::Peer(0))
                 && hook(&mut o, self.now_us)
                 && let Some(b) = self.wire.encode(&o)
             {
-                to_sitl.extend(self.daemon.receive(&b, self.now_us)?);
+                to_daemon.push(b);
             }
+        }
+        let mut to_sitl = Vec::new();
+        for b in self.through(false, to_daemon) {
+            to_sitl.extend(self.daemon.receive(&b, self.now_us)?);
         }
         to_sitl.extend(self.daemon.tick(self.now_us)?);
         self.deliver(to_sitl, hook)

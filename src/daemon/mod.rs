@@ -14,7 +14,8 @@
 //!   the clock, returning messages to send and inputs for the pipeline.
 //! - [`runtime`]: tokio wiring for `sightline run` (the pipeline on its own thread, the link,
 //!   the tlog, signals); [`demo`]: the SITL and the daemon in one process on a virtual clock;
-//!   [`replay`]: a recorded flight through the same pipeline.
+//!   [`replay`]: a recorded flight through the same pipeline; [`soak`]: demo flights cycle after
+//!   cycle for hours under a bad link.
 
 pub mod config;
 pub mod demo;
@@ -26,6 +27,7 @@ pub mod qgc_wpl;
 pub mod replay;
 pub mod runtime;
 pub mod session;
+pub mod soak;
 pub mod tlog;
 
 use crate::estimation::EstimationError;

@@ -215,6 +215,12 @@ impl Pipeline {
         self.last_report.as_ref()
     }
 
+    /// Forgets the plan being flown (it was flown to its end and another mission follows), so
+    /// that no correction re-uploads it over the next one.
+    pub fn end_plan(&mut self) {
+        self.plan = None;
+    }
+
     /// The correction `T_odom_map` now.
     pub fn correction(&self) -> Correction {
         self.mapper.correction()

@@ -96,8 +96,11 @@ pub struct SessionStats {
     pub uploads_completed: u64,
     /// Failed (error ACK or time-out).
     pub uploads_failed: u64,
-    /// Items or counts sent again on a re-request or time-out.
+    /// Items or counts sent again on a time-out, or because the vehicle asked again for an
+    /// item already sent.
     pub upload_resends: u64,
+    /// Uploads that needed at least one such resend.
+    pub uploads_retried: u64,
     /// Re-uploads of the remaining plan after a correction.
     pub reuploads: u64,
     /// Planning requests sent to the pipeline.
@@ -126,6 +129,8 @@ struct ActiveUpload {
     items: Vec<MISSION_ITEM_INT_DATA>,
     kind: MissionKind,
     first: usize,
+    /// Counted in `uploads_retried` already.
+    retried: bool,
 }
 
 /// The session.
@@ -250,6 +255,21 @@ impl Session {
     /// The survey autostart's state.
     pub fn autostart(&self) -> Autostart {
         self.autostart
+    }
+
+    /// Flies the survey again (a new survey, plan and fly cycle): with `items`, a new survey
+    /// replaces the configured one. The plan flown so far counts as done; the upload waits for
+    /// a running one to end. False (and nothing changes) when no survey is configured.
+    pub fn restart_survey(&mut self, items: Option<Vec<MISSION_ITEM_INT_DATA>>) -> bool {
+        if let Some(items) = items {
+            self.survey = Some(items);
+        }
+        if self.survey.is_none() {
+            return false;
+        }
+        self.autostart = Autostart::Waiting;
+        self.stats.plan_complete = false;
+        true
     }
 
     /// Whose mission the vehicle holds.
@@ -510,14 +530,19 @@ impl Session {
         if let Some(up) = &mut self.upload
             && for_uploader
         {
-            let before = up.uploader.resends();
+            let before = up.uploader.resends() + up.uploader.rerequests();
             let m: DialectMessage = msg.clone().into();
             a.send.extend(up.uploader.on_message(
                 Sender::new(src_sys, src_comp),
                 &m,
                 now_us as f64 * 1e-6,
             ));
-            self.stats.upload_resends += u64::from(up.uploader.resends() - before);
+            let resent = u64::from(up.uploader.resends() + up.uploader.rerequests() - before);
+            self.stats.upload_resends += resent;
+            if resent > 0 && !up.retried {
+                up.retried = true;
+                self.stats.uploads_retried += 1;
+            }
             self.finish_upload(now_us, &mut a);
         }
         a
@@ -799,6 +824,7 @@ impl Session {
                     items,
                     kind,
                     first,
+                    retried: false,
                 });
             }
             Err(e) => tracing::error!(error = %e, "cannot upload"),
@@ -1010,9 +1036,14 @@ impl Session {
             }
         }
         if let Some(up) = &mut self.upload {
-            let before = up.uploader.resends();
+            let before = up.uploader.resends() + up.uploader.rerequests();
             a.send.extend(up.uploader.on_tick(now_us as f64 * 1e-6));
-            self.stats.upload_resends += u64::from(up.uploader.resends() - before);
+            let resent = u64::from(up.uploader.resends() + up.uploader.rerequests() - before);
+            self.stats.upload_resends += resent;
+            if resent > 0 && !up.retried {
+                up.retried = true;
+                self.stats.uploads_retried += 1;
+            }
             self.finish_upload(now_us, &mut a);
         }
         if self.autostart == Autostart::Waiting

@@ -854,6 +854,7 @@ pub struct MissionUploader {
     last_sent_s: f64,
     last_sent: Option<DialectMessage>,
     resends: u32,
+    rerequests: u32,
 }
 
 impl MissionUploader {
@@ -887,6 +888,7 @@ impl MissionUploader {
             last_sent_s: 0.0,
             last_sent: None,
             resends: 0,
+            rerequests: 0,
         })
     }
 
@@ -906,6 +908,12 @@ impl MissionUploader {
     /// How many messages were re-sent after a timeout.
     pub fn resends(&self) -> u32 {
         self.resends
+    }
+
+    /// How many items were sent again because the vehicle asked for one already sent (its
+    /// re-request after a loss, or a duplicated request).
+    pub fn rerequests(&self) -> u32 {
+        self.rerequests
     }
 
     fn count(&self) -> u16 {
@@ -1020,6 +1028,11 @@ impl MissionUploader {
                 ProtocolViolation::RequestOutOfRange { seq, count },
             ));
             return vec![self.cancel_ack()];
+        }
+        if let Step::SendingItems { last_sent } = self.step
+            && seq <= last_sent
+        {
+            self.rerequests += 1;
         }
         // A request (new or repeated) is progress: the retry budget starts over.
         self.retries_left = self.config.retries;
