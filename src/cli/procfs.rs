@@ -14,8 +14,24 @@ pub fn cpu_s() -> f64 {
 
 /// Peak resident memory so far (VmHWM, MB); None where `/proc` cannot be read.
 pub fn peak_rss_mb() -> Option<f64> {
+    status_mb("VmHWM:")
+}
+
+/// Resident memory now (VmRSS, MB), after handing freed heap back to the system (glibc keeps
+/// freed small blocks otherwise, and what was freed would not show); None where `/proc` cannot
+/// be read.
+pub fn rss_mb() -> Option<f64> {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only releases free memory of glibc's own arenas; any pad is valid.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+    status_mb("VmRSS:")
+}
+
+fn status_mb(field: &str) -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let l = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let l = s.lines().find(|l| l.starts_with(field))?;
     let kb = l.split_whitespace().nth(1)?.parse::<f64>().ok()?;
     Some(kb / 1024.0)
 }

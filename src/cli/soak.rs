@@ -6,10 +6,10 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use sightline::daemon::soak::{self, SoakOptions};
+use sightline::daemon::soak::{self, Rss, SoakOptions};
 
 use super::daemon::{init_logs, parse_mode};
-use super::procfs::peak_rss_mb;
+use super::procfs::{peak_rss_mb, rss_mb};
 
 /// Arguments.
 #[derive(clap::Args, Debug)]
@@ -70,7 +70,10 @@ pub fn run(args: SoakArgs) -> anyhow::Result<ExitCode> {
     opts.heartbeat_hz = args.heartbeat_hz;
     opts.planner = parse_mode(&args.planner)?;
     opts.validate().map_err(anyhow::Error::msg)?;
-    let r = soak::run(&opts, &mut peak_rss_mb)?;
+    let r = soak::run(&opts, &mut |which| match which {
+        Rss::Peak => peak_rss_mb(),
+        Rss::Current => rss_mb(),
+    })?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
@@ -182,6 +185,27 @@ fn print_table(args: &SoakArgs, r: &soak::SoakReport) {
             None => "not measured (shorter than 10 min)".into(),
         },
     );
+    let mb = |x: Option<f64>| x.map_or("?".into(), |v| format!("{v:.1}"));
+    row(
+        "resident at the end",
+        format!(
+            "{} MB; dropping the SITL frees {} MB, then the daemon and its map {} MB",
+            mb(d.rss_end_mb),
+            mb(d.freed_by_sitl_mb),
+            mb(d.freed_by_daemon_mb)
+        ),
+    );
+    if let Some(freed) = d.freed_by_daemon_mb
+        && d.keyframes > 0
+    {
+        row(
+            "the map, retained",
+            format!(
+                "{:.2} kB per keyframe (what dropping the daemon freed / keyframes)",
+                freed * 1024.0 / d.keyframes as f64
+            ),
+        );
+    }
     println!();
     println!("{:<34} count", "frames dropped, by reason");
     for (k, v) in &r.frames_dropped {

@@ -37,6 +37,15 @@ const GCS: (u8, u8) = (255, 190);
 /// pools, buffers and the planner's working set once).
 const RSS_BASE_MINUTE: u64 = 10;
 
+/// Which resident-memory figure the soak asks its sampler for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Rss {
+    /// The peak so far (VmHWM).
+    Peak,
+    /// Resident now (VmRSS).
+    Current,
+}
+
 /// How to run the soak.
 #[derive(Clone, Debug)]
 pub struct SoakOptions {
@@ -171,6 +180,13 @@ pub struct SoakDetails {
     pub panic_messages: Vec<String>,
     /// Simulated seconds per wall second.
     pub speed_factor: f64,
+    /// Resident memory at the end (MB), then how much of it dropping the SITL and then the
+    /// daemon (session, pipeline, map) gave back: where the growth lived.
+    pub rss_end_mb: Option<f64>,
+    /// See `rss_end_mb`.
+    pub freed_by_sitl_mb: Option<f64>,
+    /// See `rss_end_mb`.
+    pub freed_by_daemon_mb: Option<f64>,
 }
 
 /// The soak's report (`--json` prints the serialised keys only).
@@ -378,9 +394,9 @@ impl<'a> Soak<'a> {
 
     /// At the end of each simulated minute: memory, and the demo's per-sample instrumentation
     /// emptied (counted first), so that only the daemon's own state stays.
-    fn minute(&mut self, f: &mut Flight, rss: &mut dyn FnMut() -> Option<f64>) {
+    fn minute(&mut self, f: &mut Flight, rss: &mut dyn FnMut(Rss) -> Option<f64>) {
         while self.soak_us(f) >= self.next_minute * 60_000_000 {
-            if let Some(mb) = rss() {
+            if let Some(mb) = rss(Rss::Peak) {
                 self.rss.push((self.next_minute, mb));
             }
             let kf = self.totals.keyframes + f.daemon.pipeline.mapper().num_keyframes() as u64;
@@ -425,7 +441,7 @@ impl<'a> Soak<'a> {
     fn cycle(
         &mut self,
         f: &mut Flight,
-        rss: &mut dyn FnMut() -> Option<f64>,
+        rss: &mut dyn FnMut(Rss) -> Option<f64>,
     ) -> Result<CycleEnd, DaemonError> {
         f.daemon.pipeline.end_plan();
         let survey = self.survey();
@@ -508,11 +524,11 @@ fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
     }
 }
 
-/// Runs the soak; `rss_mb` reads the process's peak resident memory (MB), once per simulated
-/// minute.
+/// Runs the soak; `rss_mb` reads the process's resident memory (MB): the peak once per
+/// simulated minute, the current figure at the end.
 pub fn run(
     opts: &SoakOptions,
-    rss_mb: &mut dyn FnMut() -> Option<f64>,
+    rss_mb: &mut dyn FnMut(Rss) -> Option<f64>,
 ) -> Result<SoakReport, DaemonError> {
     opts.validate().map_err(|message| DaemonError::Config {
         file: "sightline soak".into(),
@@ -594,6 +610,13 @@ pub fn run(
     s.totals.absorb(&flight);
     let simulated_s = s.soak_us(&flight) as f64 * 1e-6;
     let wall_s = wall.elapsed().as_secs_f64();
+    let rss_end = rss_mb(Rss::Current);
+    let Flight { ap, daemon, .. } = flight;
+    drop(ap);
+    let after_sitl = rss_mb(Rss::Current);
+    drop(daemon);
+    let after_daemon = rss_mb(Rss::Current);
+    let diff = |a: Option<f64>, b: Option<f64>| Some(a? - b?);
     let t = &mut s.totals;
     if s.withheld.get() > 0 {
         t.dropped
@@ -620,8 +643,11 @@ pub fn run(
         heartbeats_received: t.heartbeats,
         feed_dropouts: s
             .dropouts
-            .partition_point(|w| w.0 <= s.end_us.min(s.base_us + flight.now_us))
+            .partition_point(|w| w.0 <= s.end_us.min((simulated_s * 1e6) as u64))
             as u64,
+        rss_end_mb: rss_end,
+        freed_by_sitl_mb: diff(rss_end, after_sitl),
+        freed_by_daemon_mb: diff(after_sitl, after_daemon),
         chosen: s.chosen.clone(),
         speed_factor: simulated_s / wall_s.max(1e-9),
         ..std::mem::take(&mut s.details)
