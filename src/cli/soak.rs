@@ -195,6 +195,12 @@ fn print_table(args: &SoakArgs, r: &soak::SoakReport) {
             mb(d.freed_by_daemon_mb)
         ),
     );
+    if let (Some(base), Some(end)) = (d.rss_base_mb, d.rss_end_mb) {
+        row(
+            "resident (trimmed) min 10 -> end",
+            format!("{base:.1} -> {end:.1} MB"),
+        );
+    }
     if let Some(freed) = d.freed_by_daemon_mb
         && d.keyframes > 0
     {

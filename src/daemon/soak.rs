@@ -180,6 +180,9 @@ pub struct SoakDetails {
     pub panic_messages: Vec<String>,
     /// Simulated seconds per wall second.
     pub speed_factor: f64,
+    /// Resident memory at minute 10 (MB, freed heap handed back first): the base of the
+    /// growth the end's figures are compared with.
+    pub rss_base_mb: Option<f64>,
     /// Resident memory at the end (MB), then how much of it dropping the SITL and then the
     /// daemon (session, pipeline, map) gave back: where the growth lived.
     pub rss_end_mb: Option<f64>,
@@ -398,6 +401,9 @@ impl<'a> Soak<'a> {
         while self.soak_us(f) >= self.next_minute * 60_000_000 {
             if let Some(mb) = rss(Rss::Peak) {
                 self.rss.push((self.next_minute, mb));
+            }
+            if self.next_minute == RSS_BASE_MINUTE {
+                self.details.rss_base_mb = rss(Rss::Current);
             }
             let kf = self.totals.keyframes + f.daemon.pipeline.mapper().num_keyframes() as u64;
             self.keyframes_at_minute.insert(self.next_minute, kf);
