@@ -13,6 +13,8 @@ use sightline::estimation::smoother::SmootherParams;
 use sightline::perception::IdentificationMode;
 use sightline::sitl::world::World;
 
+use super::procfs::{cpu_s, peak_rss_mb};
+
 /// Arguments.
 #[derive(clap::Args, Debug)]
 pub struct BenchDaemonArgs {
@@ -265,27 +267,6 @@ fn large_map(args: &BenchDaemonArgs, base: &World) -> anyhow::Result<LargeMap> {
     })
 }
 
-fn cpu_s() -> f64 {
-    // utime + stime of this process, in clock ticks (100 Hz on Linux).
-    std::fs::read_to_string("/proc/self/stat")
-        .ok()
-        .and_then(|s| {
-            let rest = s.rsplit_once(')')?.1.split_whitespace().collect::<Vec<_>>();
-            Some((rest.get(11)?.parse::<f64>().ok()? + rest.get(12)?.parse::<f64>().ok()?) / 100.0)
-        })
-        .unwrap_or(f64::NAN)
-}
-
-fn peak_rss_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            let l = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-            l.split_whitespace().nth(1)?.parse::<f64>().ok()
-        })
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
-
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -329,7 +310,7 @@ pub fn run(args: BenchDaemonArgs) -> anyhow::Result<ExitCode> {
         seed += 1;
     }
     let cpu = cpu_s() - cpu0;
-    let demo_rss_mb = peak_rss_mb();
+    let demo_rss_mb = peak_rss_mb().unwrap_or(f64::NAN);
     let large = if args.large_keyframes > 0 {
         Some(large_map(&args, &worlds[0])?)
     } else {
@@ -357,7 +338,7 @@ pub fn run(args: BenchDaemonArgs) -> anyhow::Result<ExitCode> {
             "settle_iterations": l.settle_iterations,
             "simulated_s": l.simulated_s,
             "wall_s": l.wall_s,
-            "peak_rss_mb": peak_rss_mb(),
+            "peak_rss_mb": peak_rss_mb().unwrap_or(f64::NAN),
         })),
         "not_measured": "frames_dropped (the in-process link drops none)",
     });
@@ -396,7 +377,7 @@ pub fn run(args: BenchDaemonArgs) -> anyhow::Result<ExitCode> {
                 l.chosen,
                 l.simulated_s,
                 l.wall_s,
-                peak_rss_mb()
+                peak_rss_mb().unwrap_or(f64::NAN)
             );
         }
     }
