@@ -207,3 +207,43 @@ fn mavlink_1_commands_from_a_ground_station_are_answered() {
     assert_eq!(acks[0].command, MavCmd::MAV_CMD_USER_1);
     assert_eq!(acks[0].result, MavResult::MAV_RESULT_DENIED);
 }
+
+#[test]
+#[allow(deprecated)] // ArduPilot (and the SITL) still ask for items with MISSION_REQUEST
+fn a_vehicle_that_vanishes_mid_transfer_gets_the_whole_plan_again() {
+    let mut f = flight();
+    // The plan's upload (the second one to ask for item 0; the first is the survey's) loses the
+    // vehicle's mission requests and ACKs for 10 s, longer than the uploader's 5 × 1.5 s of
+    // retries; then the link is whole again.
+    let firsts = std::cell::Cell::new(0u32);
+    let lost_from: std::cell::Cell<Option<u64>> = std::cell::Cell::new(None);
+    let mut hook = |o: &mut Out, now: u64| -> bool {
+        let seq = match o {
+            Out::Msg(MavMessage::MISSION_REQUEST_INT(r)) => Some(r.seq),
+            Out::Msg(MavMessage::MISSION_REQUEST(r)) => Some(r.seq),
+            _ => None,
+        };
+        if seq == Some(0) {
+            firsts.set(firsts.get() + 1);
+            if firsts.get() == 2 {
+                lost_from.set(Some(now));
+            }
+        }
+        let mission = seq.is_some() || matches!(o, Out::Msg(MavMessage::MISSION_ACK(_)));
+        !(mission && lost_from.get().is_some_and(|t| now < t + 10_000_000))
+    };
+    let mut truth = None;
+    while f.now_us < (MAX_S * 1e6) as u64 {
+        f.step(&mut hook).unwrap();
+        if f.daemon.session.stats().plan_complete {
+            truth = Some(f.ap.sim().truth());
+            break;
+        }
+    }
+    let st = f.daemon.session.stats().clone();
+    let truth = truth.unwrap_or_else(|| panic!("the plan was flown after all: {st:?}"));
+    assert!(lost_from.get().is_some(), "the plan's upload was cut");
+    assert!(st.uploads_failed >= 1, "{st:?}");
+    assert!(st.uploads_completed >= 2, "survey, then the plan: {st:?}");
+    assert!(goal_error(&f, &truth) < 6.0);
+}

@@ -133,6 +133,23 @@ struct ActiveUpload {
     first: usize,
     /// Counted in `uploads_retried` already.
     retried: bool,
+    /// Whole attempts at this upload so far (1 = the first).
+    attempt: u32,
+}
+
+/// Whole attempts at one upload whose transfer failed without the vehicle refusing it (no
+/// answer, cancelled by the vehicle, a protocol slip such as a stale ACK).
+const UPLOAD_ATTEMPTS: u32 = 3;
+/// The wait before the next whole attempt (µs).
+const UPLOAD_RETRY_DELAY_US: u64 = 2_000_000;
+
+/// An upload waiting for its next whole attempt.
+struct RetryUpload {
+    items: Vec<MISSION_ITEM_INT_DATA>,
+    kind: MissionKind,
+    first: usize,
+    attempt: u32,
+    due_us: u64,
 }
 
 /// The session.
@@ -156,6 +173,7 @@ pub struct Session {
     commands: VecDeque<PendingCommand>,
     upload: Option<ActiveUpload>,
     queued_upload: Option<(Vec<MISSION_ITEM_INT_DATA>, MissionKind, usize)>,
+    retry_upload: Option<RetryUpload>,
     mission: Option<MissionKind>,
     mission_id: Option<u32>,
     mission_total: u16,
@@ -214,6 +232,7 @@ impl Session {
             commands: VecDeque::new(),
             upload: None,
             queued_upload: None,
+            retry_upload: None,
             mission: None,
             mission_id: None,
             mission_total: 0,
@@ -822,6 +841,15 @@ impl Session {
             self.queued_upload = Some((items, kind, first));
             return;
         }
+        if let Some(old) = self.retry_upload.take()
+            && let MissionKind::Plan(revision) = old.kind
+            && old.kind != kind
+        {
+            a.inputs.push(Input::UploadDone {
+                revision,
+                ok: false,
+            });
+        }
         if let Some(mut old) = self.upload.take() {
             // A newer upload supersedes the running one.
             a.send.extend(old.uploader.cancel());
@@ -852,6 +880,7 @@ impl Session {
                     kind,
                     first,
                     retried: false,
+                    attempt: 1,
                 });
             }
             Err(e) => tracing::error!(error = %e, "cannot upload"),
@@ -868,6 +897,29 @@ impl Session {
         };
         let up = self.upload.take().expect("upload exists");
         let ok = result == UploadResult::Success;
+        let transient = matches!(
+            result,
+            UploadResult::Timeout
+                | UploadResult::CancelledByVehicle
+                | UploadResult::ProtocolError(_)
+        );
+        if !ok && transient && up.attempt < UPLOAD_ATTEMPTS {
+            // The vehicle did not refuse it: the whole upload again, a little later.
+            self.stats.uploads_failed += 1;
+            tracing::warn!(
+                kind = ?up.kind,
+                attempt = up.attempt,
+                "upload failed ({result:?}): trying again"
+            );
+            self.retry_upload = Some(RetryUpload {
+                items: up.items,
+                kind: up.kind,
+                first: up.first,
+                attempt: up.attempt + 1,
+                due_us: now_us + UPLOAD_RETRY_DELAY_US,
+            });
+            return;
+        }
         if let MissionKind::Plan(revision) = up.kind {
             a.inputs.push(Input::UploadDone { revision, ok });
         }
@@ -1069,6 +1121,19 @@ impl Session {
                     a.send
                         .push(MavMessage::COMMAND_LONG(head.cmd.clone()).into());
                 }
+            }
+        }
+        if self.upload.is_none()
+            && self
+                .retry_upload
+                .as_ref()
+                .is_some_and(|r| now_us >= r.due_us)
+            && let Some(r) = self.retry_upload.take()
+        {
+            let attempt = r.attempt;
+            self.start_upload(r.items, r.kind, r.first, now_us, &mut a);
+            if let Some(up) = &mut self.upload {
+                up.attempt = attempt;
             }
         }
         if let Some(up) = &mut self.upload {
