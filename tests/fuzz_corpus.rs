@@ -78,6 +78,91 @@ fn every_target_has_a_corpus_folder() {
     }
 }
 
+// Regression tests: each crash the fuzzer found, by its input and by what it broke.
+
+/// fuzz `mission_client`: a vehicle asked for items 0 and 2 of 3, then accepted; the uploader
+/// counted "items sent" as the last seq + 1 and reported `Success` for a plan whose item 1 the
+/// vehicle never received. It now counts the items sent.
+#[test]
+#[allow(deprecated)] // MAV_FRAME_GLOBAL_RELATIVE_ALT_INT is what the missions carry.
+fn fuzz_uploader_accepted_with_an_item_never_sent_is_a_protocol_error() {
+    use sightline::mav::dialect::{
+        MISSION_ACK_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA, MavCmd, MavFrame,
+        MavMessage, MavMissionResult, MavMissionType,
+    };
+    use sightline::mav::mission::{
+        MissionUploader, ProtocolViolation, Sender, UploadResult, UploaderConfig,
+    };
+    harness::mission_client(include_bytes!(
+        "../fuzz/corpus/mission_client/crash-accepted-with-item-1-never-sent"
+    ));
+    let t = MavMissionType::MAV_MISSION_TYPE_MISSION;
+    let item = MISSION_ITEM_INT_DATA {
+        command: MavCmd::MAV_CMD_NAV_WAYPOINT,
+        frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        ..Default::default()
+    };
+    let mut up = MissionUploader::new(UploaderConfig::default(), t, vec![item; 3]).unwrap();
+    up.start(0.0);
+    let vehicle = Sender::new(1, 1);
+    for seq in [0, 2] {
+        let req = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq,
+            target_system: 255,
+            target_component: 190,
+            mission_type: t,
+        });
+        assert_eq!(up.on_message(vehicle, &req.into(), 0.1).len(), 1);
+    }
+    let ack = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+        target_system: 255,
+        target_component: 190,
+        mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
+        mission_type: t,
+        opaque_id: 0,
+    });
+    up.on_message(vehicle, &ack.into(), 0.2);
+    assert_eq!(
+        up.result(),
+        Some(&UploadResult::ProtocolError(
+            ProtocolViolation::AcceptedEarly {
+                items_sent: 2,
+                count: 3
+            }
+        ))
+    );
+}
+
+/// fuzz `tlog_reader`: a record whose span did not start with a valid frame, but held one
+/// further in, got that inner frame under its own timestamp, and the reader then jumped past
+/// the span. A record's frame must now start right after its timestamp.
+#[test]
+fn fuzz_tlog_record_takes_only_a_frame_right_after_its_timestamp() {
+    use sightline::daemon::tlog::read;
+    use sightline::mav::dialect::{DialectMessage, HEARTBEAT_DATA, MavMessage};
+    use sightline::mav::frame::FrameEncoder;
+    harness::tlog_reader(include_bytes!(
+        "../fuzz/corpus/tlog_reader/crash-frame-inside-a-record-span"
+    ));
+    let hb: DialectMessage = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()).into();
+    let frame = FrameEncoder::new(1, 1).encode(&hb).unwrap();
+    // Record 1: a start byte claiming 20 payload bytes (a 32-byte span) holding a whole valid
+    // heartbeat 2 bytes in. Record 2: a heartbeat.
+    let mut bytes = 1000u64.to_be_bytes().to_vec();
+    bytes.extend_from_slice(&[0xFD, 20]);
+    bytes.extend_from_slice(&frame);
+    bytes.resize(8 + 32, 0x55);
+    bytes.extend_from_slice(&2000u64.to_be_bytes());
+    bytes.extend_from_slice(&frame);
+    let (records, skipped) = read(&bytes);
+    assert!(skipped > 0, "the broken record is counted as skipped");
+    assert!(
+        records.iter().all(|r| r.time_us != 1000),
+        "the broken record's timestamp went to a frame that does not follow it"
+    );
+    assert_eq!(records.last().map(|r| r.time_us), Some(2000));
+}
+
 /// Seeds: what the repository holds and what a flight sends.
 mod seeds {
     use super::harness::{self, ops};

@@ -29,8 +29,20 @@ const TYPES: [MavMissionType; 3] = [
     MavMissionType::MAV_MISSION_TYPE_RALLY,
 ];
 
-fn plans(s: &MissionServer) -> [Vec<MISSION_ITEM_INT_DATA>; 3] {
-    TYPES.map(|t| s.plan(t).to_vec())
+/// The stored plans as bytes (items compare by their serialisation: a NaN parameter, which the
+/// spec allows, is unequal to itself).
+fn plans(s: &MissionServer) -> [Vec<Vec<u8>>; 3] {
+    TYPES.map(|t| {
+        s.plan(t)
+            .iter()
+            .map(|it| {
+                let mut buf = [0u8; 255];
+                let m = DialectMessage::from(MavMessage::MISSION_ITEM_INT(it.clone()));
+                let n = mavlink::Message::ser(&m, mavlink::MavlinkVersion::V2, &mut buf);
+                buf[..n].to_vec()
+            })
+            .collect()
+    })
 }
 
 /// The MISSION_ACKs among `replies`: (mission type, result).
@@ -240,7 +252,7 @@ fn upload(r: &mut Reader<'_>, config: UploaderConfig, n: u8) {
                     want.seq = it.seq;
                     want.target_system = config.target.sysid;
                     want.target_component = config.target.compid;
-                    assert_eq!(*it, want, "item {i} sent altered");
+                    assert_eq!(*it, want, "item {i} sent altered"); // no NaN in these items
                     sent[i] = true;
                 }
                 Some(MavMessage::MISSION_ACK(a)) => assert_eq!(

@@ -81,13 +81,13 @@ pub fn read(bytes: &[u8]) -> (Vec<TlogRecord>, u64) {
         }
         let mut dec = FrameDecoder::new();
         dec.set_accept_v1(true);
-        let frame = dec
-            .decode_datagram(&rest[..len])
-            .into_iter()
-            .find_map(|e| match e {
-                crate::mav::frame::DecodeEvent::Frame(f) => Some(*f),
-                _ => None,
-            });
+        // Only a frame that starts right after the timestamp is this record's: a valid frame
+        // found further inside the claimed span would be filed under the wrong timestamp and
+        // the bytes after the span skipped (found by fuzzing, see tests/fuzz_corpus.rs).
+        let frame = match dec.decode_datagram(&rest[..len]).into_iter().next() {
+            Some(crate::mav::frame::DecodeEvent::Frame(f)) => Some(*f),
+            _ => None,
+        };
         match frame {
             Some(frame) => {
                 out.push(TlogRecord { time_us: t, frame });

@@ -780,7 +780,7 @@ pub enum ProtocolViolation {
     },
     /// It accepted the plan before receiving every item.
     AcceptedEarly {
-        /// Items sent so far (highest seq + 1).
+        /// Distinct items sent so far (a vehicle that skipped a seq has not received it).
         items_sent: u16,
         /// Items in the upload.
         count: u16,
@@ -854,6 +854,8 @@ pub struct MissionUploader {
     last_sent_s: f64,
     last_sent: Option<DialectMessage>,
     resends: u32,
+    /// Which items were sent at least once: an ACCEPTED counts as success only when all were.
+    sent: Vec<bool>,
 }
 
 impl MissionUploader {
@@ -866,7 +868,7 @@ impl MissionUploader {
         if items.len() > usize::from(u16::MAX) {
             return Err(MissionError::TooManyItems { count: items.len() });
         }
-        let items = items
+        let items: Vec<MISSION_ITEM_INT_DATA> = items
             .into_iter()
             .enumerate()
             .map(|(seq, mut item)| {
@@ -878,6 +880,7 @@ impl MissionUploader {
             })
             .collect();
         let retries_left = config.retries;
+        let items_len = items.len();
         Ok(Self {
             config,
             mission_type,
@@ -887,6 +890,7 @@ impl MissionUploader {
             last_sent_s: 0.0,
             last_sent: None,
             resends: 0,
+            sent: vec![false; items_len],
         })
     }
 
@@ -1024,16 +1028,16 @@ impl MissionUploader {
         // A request (new or repeated) is progress: the retry budget starts over.
         self.retries_left = self.config.retries;
         self.step = Step::SendingItems { last_sent: seq };
+        self.sent[usize::from(seq)] = true;
         let item = MavMessage::MISSION_ITEM_INT(self.items[usize::from(seq)].clone());
         self.send(item.into(), now_s)
     }
 
     fn on_ack(&mut self, result: MavMissionResult) -> Vec<DialectMessage> {
         if result == MavMissionResult::MAV_MISSION_ACCEPTED {
-            let items_sent = match self.step {
-                Step::SendingItems { last_sent } => last_sent + 1,
-                _ => 0,
-            };
+            // Counted per item, not from the last seq: a vehicle that asked for 0 and 2 and
+            // then accepts has not received item 1 (found by fuzzing, see tests/fuzz_corpus.rs).
+            let items_sent = self.sent.iter().filter(|s| **s).count() as u16;
             if items_sent == self.count() {
                 self.finish(UploadResult::Success);
             } else {
