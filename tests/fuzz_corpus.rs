@@ -163,6 +163,44 @@ fn fuzz_tlog_record_takes_only_a_frame_right_after_its_timestamp() {
     assert_eq!(records.last().map(|r| r.time_us), Some(2000));
 }
 
+/// fuzz `daemon_inbound`: an ODOMETRY at x = -1.6e38 m put a keyframe there; planning then
+/// expanded the candidates from that start every 2 m — a loop that never ends once the step no
+/// longer changes the arc length. The expansion is now bounded and planning is denied.
+#[test]
+fn fuzz_planning_from_a_far_start_is_refused_not_a_hang() {
+    use nalgebra::Vector3;
+    use sightline::estimation::UavPose;
+    use sightline::planning::{Candidate, PlanError};
+    harness::daemon_inbound(include_bytes!(
+        "../fuzz/corpus/daemon_inbound/crash-timeout-planning-from-a-far-start"
+    ));
+    let c = Candidate::from_waypoints("back", vec![[0.0, 0.0, 10.0]]);
+    let far = UavPose::new(Vector3::new(-1.626_684_8e38, 22.0, -10.0), 0.0);
+    match c.expand(&far, 2.0) {
+        Err(PlanError::InvalidCandidate { name, why }) => {
+            assert_eq!(name, "back");
+            assert!(why.contains("poses"), "{why}");
+        }
+        other => panic!("expected a refusal, got {:?}", other.map(|p| p.len())),
+    }
+    // A start a kilometre away still expands.
+    let near = UavPose::new(Vector3::new(-1000.0, 0.0, 10.0), 0.0);
+    assert_eq!(c.expand(&near, 2.0).unwrap().len(), 500);
+}
+
+/// fuzz `config_files`: the harness's own check was too strict — an empty mission file's error
+/// (no `QGC WPL` header) names line 1; the input stays in the corpus.
+#[test]
+fn fuzz_an_empty_mission_file_is_refused_on_line_1() {
+    harness::config_files(include_bytes!(
+        "../fuzz/corpus/config_files/crash-empty-mission-file"
+    ));
+    match sightline::daemon::qgc_wpl::parse("m.waypoints", "") {
+        Err(sightline::daemon::DaemonError::Mission { line, .. }) => assert_eq!(line, 1),
+        other => panic!("expected a mission error, got {other:?}"),
+    }
+}
+
 /// Seeds: what the repository holds and what a flight sends.
 mod seeds {
     use super::harness::{self, ops};

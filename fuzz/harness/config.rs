@@ -101,8 +101,9 @@ pub fn config_files(data: &[u8]) {
             Ok(_) => {}
             Err(DaemonError::Mission { line, .. }) => {
                 let lines = text.lines().count();
+                // An empty file's error (no header) is on line 1.
                 assert!(
-                    line <= lines,
+                    line <= lines.max(1),
                     "a mission error names line {line} of a {lines}-line file"
                 );
             }

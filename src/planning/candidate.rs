@@ -84,6 +84,10 @@ fn validate_all(c: &[Candidate]) -> Result<(), PlanError> {
     c.iter().try_for_each(Candidate::validate)
 }
 
+/// Most look-ahead poses a waypoint candidate may expand to (2,000 km at 2 m steps; the
+/// libraries' candidates are a few hundred metres, the benchmarks' surveys tens of kilometres).
+pub const MAX_LOOKAHEAD_POSES: usize = 1_000_000;
+
 impl Candidate {
     /// A waypoint candidate.
     pub fn from_waypoints(name: impl Into<String>, waypoints: Vec<[f64; 3]>) -> Self {
@@ -169,6 +173,19 @@ impl Candidate {
             let len = seg.norm();
             if seg.x.hypot(seg.y) > 1e-9 {
                 yaw = seg.y.atan2(seg.x);
+            }
+            // A start far from the candidate (a corrupt estimate, a map frame far from the
+            // library's) would otherwise expand without bound (found by fuzzing the daemon).
+            let poses = ((s0 + len - next_s) / step_length_m).ceil();
+            if poses > (MAX_LOOKAHEAD_POSES - out.len()) as f64 {
+                return Err(PlanError::InvalidCandidate {
+                    name: self.name.clone(),
+                    why: format!(
+                        "its path from the start ({:.1}, {:.1}, {:.1}) needs {poses:.3e} poses at \
+                         {step_length_m} m, more than {MAX_LOOKAHEAD_POSES}",
+                        start.p_world.x, start.p_world.y, start.p_world.z
+                    ),
+                });
             }
             while next_s < s0 + len - eps {
                 out.push(level(from + seg * ((next_s - s0) / len), yaw));
