@@ -109,6 +109,10 @@ struct OnlineRow {
     p99_ms_5000: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     max_ms_5000: Option<f64>,
+    /// For a run of another length N than 5,000: `median_ms_N`, `p99_ms_N` and `max_ms_N` of
+    /// the 200 updates ending at its last keyframe.
+    #[serde(flatten)]
+    at_end: BTreeMap<String, f64>,
     /// The 200 updates ending at each lap (every 1,000 keyframes) and at the end.
     windows: Vec<WindowRow>,
     /// Largest update of the whole run.
@@ -316,6 +320,14 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             median_ms_5000: w5000.map(|w| w.median_ms),
             p99_ms_5000: w5000.map(|w| w.p99_ms),
             max_ms_5000: w5000.map(|w| w.max_ms),
+            at_end: match run.window(n) {
+                Some(w) if n != 5000 && n != 1000 => BTreeMap::from([
+                    (format!("median_ms_{n}"), w.median_ms),
+                    (format!("p99_ms_{n}"), w.p99_ms),
+                    (format!("max_ms_{n}"), w.max_ms),
+                ]),
+                _ => BTreeMap::new(),
+            },
             windows,
             max_ms: run.step_s.iter().fold(0.0f64, |m, s| m.max(s * 1e3)),
             chi2_gap_rel_1000: gap(1000),
