@@ -22,4 +22,7 @@ pub mod marginals;
 pub mod smoother;
 pub mod solver;
 pub mod synthetic;
-pub mod testing;
+// Jacobian checks, manifold laws and seeded random values for the unit tests: not part of the
+// library's API.
+#[cfg(test)]
+pub(crate) mod testing;

@@ -1,6 +1,6 @@
 //! Test helpers shared by every factor and manifold: central-difference Jacobian checks and the
 //! manifold and group laws (GTSAM's `EXPECT_CORRECT_FACTOR_JACOBIANS`, factrs' `test_variable!`),
-//! plus seeded random values. Public so integration tests and other modules can use them.
+//! plus seeded random values. Compiled for the unit tests only (`cfg(test)`).
 
 use nalgebra::{DVector, Vector2, Vector3};
 use rand::Rng;

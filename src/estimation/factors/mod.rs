@@ -1,8 +1,8 @@
 //! Measurement models: priors, between factors, bearing–range and range–azimuth–elevation.
 //!
 //! Every residual has analytic Jacobians (checked against central differences in the tests with
-//! [`crate::estimation::testing::check_residual_jacobians`]). The constructors below wrap a
-//! residual and its noise in a [`NoiseModelFactor`] and check that their dimensions agree.
+//! `estimation::testing::check_residual_jacobians`, a test-only module). The constructors below
+//! wrap a residual and its noise in a [`NoiseModelFactor`] and check that their dimensions agree.
 
 mod pose2;
 mod pose3;
