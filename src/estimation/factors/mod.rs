@@ -4,6 +4,7 @@
 //! `estimation::testing::check_residual_jacobians`, a test-only module). The constructors below
 //! wrap a residual and its noise in a [`NoiseModelFactor`] and check that their dimensions agree.
 
+mod between;
 mod pose2;
 mod pose3;
 mod prior;
@@ -11,10 +12,10 @@ mod uav;
 
 use nalgebra::{DMatrix, SMatrix};
 
-pub use pose2::{BearingRange2D, BetweenPose2, predict_bearing_range_2d};
+pub use between::{Between, BetweenGroup, BetweenPose2, BetweenPose3};
+pub use pose2::{BearingRange2D, predict_bearing_range_2d};
 pub use pose3::{
-    BearingRange3D, BetweenPose3, bearing_range_covariance_from_point,
-    bearing_range_noise_from_point_information,
+    BearingRange3D, bearing_range_covariance_from_point, bearing_range_noise_from_point_information,
 };
 pub use prior::PriorFactor;
 pub use uav::{

@@ -1,62 +1,13 @@
-//! Planar factors: GTSAM's `BetweenFactor<Pose2>` and `BearingRangeFactor2D`.
+//! Planar factors: GTSAM's `BearingRangeFactor2D` (the between factor is `between::Between`).
 
 use nalgebra::{DMatrix, DVector, Matrix1x2, Matrix1x3, Matrix2, Matrix2x3, Vector2};
 
 use super::put_jacobian;
 use crate::estimation::error::EstimationError;
 use crate::estimation::factor::Residual;
-use crate::estimation::geometry::{Group, Point2, Pose2, wrap_angle};
+use crate::estimation::geometry::{Point2, Pose2, wrap_angle};
 use crate::estimation::key::Key;
 use crate::estimation::values::Values;
-
-/// `r = Log(z⁻¹ · x₁⁻¹ · x₂)` in `[x, y, θ]` (GTSAM 4.3's `BetweenFactor<Pose2>`), exact
-/// Jacobians `H₁ = −J_r⁻¹(r)·Ad((x₁⁻¹x₂)⁻¹)`, `H₂ = J_r⁻¹(r)` (as GTSAM 4.3 computes them).
-#[derive(Clone, Debug, PartialEq)]
-pub struct BetweenPose2 {
-    keys: [Key; 2],
-    /// The measured relative pose `z = x₁⁻¹ x₂`.
-    pub measured: Pose2,
-}
-
-impl BetweenPose2 {
-    /// A relative-pose measurement from `from` to `to`.
-    pub fn new(from: Key, to: Key, measured: Pose2) -> Self {
-        BetweenPose2 {
-            keys: [from, to],
-            measured,
-        }
-    }
-}
-
-impl Residual for BetweenPose2 {
-    fn keys(&self) -> &[Key] {
-        &self.keys
-    }
-
-    fn dim(&self) -> usize {
-        3
-    }
-
-    fn evaluate(
-        &self,
-        values: &Values,
-        jacobians: Option<&mut Vec<DMatrix<f64>>>,
-    ) -> Result<DVector<f64>, EstimationError> {
-        let x1: &Pose2 = values.get(self.keys[0])?;
-        let x2: &Pose2 = values.get(self.keys[1])?;
-        let Some(jac) = jacobians else {
-            // chi2 evaluations (many per LM iteration) skip the Jacobian algebra.
-            let e = Pose2::logmap(&self.measured.between(&x1.between(x2)));
-            return Ok(DVector::from_column_slice(e.as_slice()));
-        };
-        let (h, h1, _) = x1.between_with_jacobians(x2);
-        let (e, jinv) = self.measured.local_with_jacobian(&h);
-        put_jacobian(jac, 0, &(jinv * h1));
-        put_jacobian(jac, 1, &jinv);
-        jac.truncate(2);
-        Ok(DVector::from_column_slice(e.as_slice()))
-    }
-}
 
 /// GTSAM's `BearingRangeFactor2D` (Pose2 → Point2): `r = [wrap(b̂ − b), r̂ − r]`, the predicted
 /// bearing `b̂ = atan2(d_y, d_x)` and range `r̂ = ‖d‖` of `d = Rᵀ(l − t)` in the body frame.

@@ -1,4 +1,4 @@
-//! 3-D factors: GTSAM's `BetweenFactor<Pose3>` and `BearingRangeFactor3D`, and the covariance
+//! 3-D factors: GTSAM's `BearingRangeFactor3D`, and the covariance
 //! propagation GTSAM applies when it reads g2o's `EDGE_SE3_TRACKXYZ` as a bearing–range factor.
 
 use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Matrix3x6, Vector3};
@@ -6,58 +6,9 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Matrix3x6, Vector3};
 use super::put_jacobian;
 use crate::estimation::error::EstimationError;
 use crate::estimation::factor::{NoiseModel, Residual};
-use crate::estimation::geometry::{Group, Point3, Pose3, Unit3};
+use crate::estimation::geometry::{Point3, Pose3, Unit3};
 use crate::estimation::key::Key;
 use crate::estimation::values::Values;
-
-/// `r = Log(z⁻¹ · x₁⁻¹ · x₂)` in `[rx, ry, rz, tx, ty, tz]` (GTSAM 4.3's
-/// `BetweenFactor<Pose3>`), exact Jacobians `H₁ = −J_r⁻¹(r)·Ad((x₁⁻¹x₂)⁻¹)`, `H₂ = J_r⁻¹(r)`.
-#[derive(Clone, Debug, PartialEq)]
-pub struct BetweenPose3 {
-    keys: [Key; 2],
-    /// The measured relative pose `z = x₁⁻¹ x₂`.
-    pub measured: Pose3,
-}
-
-impl BetweenPose3 {
-    /// A relative-pose measurement from `from` to `to`.
-    pub fn new(from: Key, to: Key, measured: Pose3) -> Self {
-        BetweenPose3 {
-            keys: [from, to],
-            measured,
-        }
-    }
-}
-
-impl Residual for BetweenPose3 {
-    fn keys(&self) -> &[Key] {
-        &self.keys
-    }
-
-    fn dim(&self) -> usize {
-        6
-    }
-
-    fn evaluate(
-        &self,
-        values: &Values,
-        jacobians: Option<&mut Vec<DMatrix<f64>>>,
-    ) -> Result<DVector<f64>, EstimationError> {
-        let x1: &Pose3 = values.get(self.keys[0])?;
-        let x2: &Pose3 = values.get(self.keys[1])?;
-        let Some(jac) = jacobians else {
-            // chi2 evaluations (many per LM iteration) skip the Jacobian algebra.
-            let e = Pose3::logmap(&self.measured.between(&x1.between(x2)));
-            return Ok(DVector::from_column_slice(e.as_slice()));
-        };
-        let (h, h1, _) = x1.between_with_jacobians(x2);
-        let (e, jinv) = self.measured.local_with_jacobian(&h);
-        put_jacobian(jac, 0, &(jinv * h1));
-        put_jacobian(jac, 1, &jinv);
-        jac.truncate(2);
-        Ok(DVector::from_column_slice(e.as_slice()))
-    }
-}
 
 /// GTSAM's `BearingRangeFactor3D` (Pose3 → Point3): with `p = Rᵀ(l − t)` the landmark in the body
 /// frame and `n̂ = p/‖p‖`, `r = [−n̂.localCoordinates(bearing), ‖p‖ − range]` (GTSAM's
