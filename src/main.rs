@@ -16,6 +16,12 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// The built-in demo: the SITL and the daemon in one process fly survey, plan and goal.
+    Demo(cli::daemon::DemoArgs),
+    /// The companion-computer daemon on a MAVLink link (DESIGN §7).
+    Run(cli::daemon::RunArgs),
+    /// A recorded flight (.tlog) through the daemon's pipeline again.
+    Replay(cli::daemon::ReplayArgs),
     /// Batch or incremental smoothing of a graph file (g2o or GTSAM formats).
     Solve(cli::solve::SolveArgs),
     /// Benchmarks: the smoother and the planner.
@@ -25,16 +31,27 @@ enum Command {
     Scenario(cli::scenario::ScenarioArgs),
     /// The built-in SITL: a simulated copter and world that speak MAVLink 2 like ArduPilot.
     Sitl(cli::sitl::SitlArgs),
+    /// Offline candidate generation: a library of trajectories in named families.
+    #[command(subcommand)]
+    Candidates(cli::candidates::CandidatesCommand),
+    /// Monte Carlo evaluation of the planners over seeded random worlds (sharded, mergeable).
+    Evaluate(cli::evaluate::EvaluateArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(args) => cli::daemon::demo(args),
+        Command::Run(args) => cli::daemon::run(args),
+        Command::Replay(args) => cli::daemon::replay(args),
         Command::Solve(args) => cli::solve::run(args),
         Command::Bench(cli::BenchCommand::Smoother(args)) => cli::bench_smoother::run(args),
         Command::Bench(cli::BenchCommand::Planner(args)) => cli::bench_planner::run(args),
+        Command::Bench(cli::BenchCommand::Daemon(args)) => cli::bench_daemon::run(args),
         Command::Scenario(args) => cli::scenario::run(args),
         Command::Sitl(args) => cli::sitl::run(args),
+        Command::Candidates(cmd) => cli::candidates::run(cmd),
+        Command::Evaluate(args) => cli::evaluate::run(args),
     };
     match result {
         Ok(code) => code,
