@@ -21,6 +21,9 @@ pub mod linear;
 pub mod marginals;
 pub mod smoother;
 pub mod solver;
+// The seeded landmark flight of the unit tests and `bench smoother`: a fixture, not the API.
+#[cfg(any(test, feature = "bench-fixtures"))]
+#[doc(hidden)]
 pub mod synthetic;
 // Jacobian checks, manifold laws and seeded random values for the unit tests: not part of the
 // library's API.

@@ -397,9 +397,19 @@ pub fn staged_initial_values(
     Ok((estimate, stages))
 }
 
-/// Percentile by linear interpolation between order statistics (numpy's default); one
-/// definition for every timing statistic sightline prints.
-pub use crate::estimation::smoother::bench::percentile;
+/// Percentile `q ∈ [0, 1]` of `v` by linear interpolation between order statistics (numpy's
+/// default), `NaN` for an empty slice: one definition for every timing statistic sightline
+/// prints.
+pub fn percentile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let pos = q.clamp(0.0, 1.0) * (s.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    s[lo] + (s[hi] - s[lo]) * (pos - lo as f64)
+}
 
 #[cfg(test)]
 mod tests {

@@ -18,6 +18,9 @@ pub mod params;
 pub mod planner;
 mod predict;
 pub mod report;
+// Seeded maps and candidates of the tests and `bench planner`: a fixture, not the API.
+#[cfg(any(test, feature = "bench-fixtures"))]
+#[doc(hidden)]
 pub mod synthetic;
 
 pub use candidate::{Candidate, Control, parse_candidates_json, parse_candidates_toml};

@@ -6,7 +6,7 @@ use nalgebra::{Matrix3, Matrix4, SMatrix, Vector3};
 
 use super::params::{ObservationNoise, OdometryNoise, PlannerParams};
 use super::report::{InstanceObservation, ObservationReport};
-use crate::estimation::factors::{RaeFrame, predict_between_uav, predict_range_azimuth_elevation};
+use crate::estimation::factors::{RaeFrame, predict_between_uav};
 use crate::estimation::geometry::CameraExtrinsic;
 use crate::estimation::{Key, UavPose};
 use crate::perception::{
@@ -38,7 +38,9 @@ pub(crate) fn odometry_jacobians(
 /// Whitened Jacobians (w.r.t. the pose `[dp, dψ]` and the landmark) of the predicted
 /// (range, azimuth, elevation) observation of `l` from `x` through `camera`: the estimation
 /// layer's `RangeAzimuthElevation` model. `None` where the azimuth is undefined (the landmark on
-/// the camera's vertical axis or at its centre).
+/// the camera's vertical axis or at its centre). Only the fixtures build maps one observation
+/// at a time.
+#[cfg(any(test, feature = "bench-fixtures"))]
 pub(crate) fn observation_jacobians(
     x: &UavPose,
     l: &Vector3<f64>,
@@ -66,8 +68,11 @@ impl ObservationModel {
         }
     }
 
+    #[cfg(any(test, feature = "bench-fixtures"))]
     fn jacobians(&self, x: &UavPose, l: &Vector3<f64>) -> Option<(M34, Matrix3<f64>)> {
-        let pred = predict_range_azimuth_elevation(x, l, &self.extrinsic).ok()?;
+        let pred =
+            crate::estimation::factors::predict_range_azimuth_elevation(x, l, &self.extrinsic)
+                .ok()?;
         Some((self.whiten * pred.h_pose, self.whiten * pred.h_landmark))
     }
 

@@ -6,6 +6,7 @@ use crate::estimation::error::EstimationError;
 use crate::estimation::factor::Graph;
 use crate::estimation::solver::{Method, SolverParams, solve};
 use crate::estimation::synthetic::{OnlineSequence, SyntheticParams};
+use crate::io::pipeline::percentile;
 
 /// Updates per statistics window: "at N keyframes" means the `WINDOW` updates ending with
 /// keyframe N.
@@ -76,19 +77,6 @@ pub struct WindowStats {
     pub p99_ms: f64,
     /// Largest update time, ms.
     pub max_ms: f64,
-}
-
-/// Percentile `q ∈ [0, 1]` of `v` by linear interpolation between order statistics (numpy's
-/// default), `NaN` for an empty slice.
-pub fn percentile(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let pos = q.clamp(0.0, 1.0) * (s.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    s[lo] + (s[hi] - s[lo]) * (pos - lo as f64)
 }
 
 impl OnlineRun {

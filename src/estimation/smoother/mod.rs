@@ -66,6 +66,9 @@
 //! A failed update, settle or slice (singular system, bad input) returns the error and leaves
 //! the smoother exactly as it was before the call.
 
+// The online benchmark's driver (`bench smoother`): a fixture, not the API.
+#[cfg(any(test, feature = "bench-fixtures"))]
+#[doc(hidden)]
 pub mod bench;
 mod local;
 mod refactor;
