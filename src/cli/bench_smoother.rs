@@ -125,6 +125,14 @@ struct OnlineRow {
     routine_decrease_tolerance: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     max_region_variables: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    max_update_work: Option<usize>,
+    /// Updates that stopped at their budget and left work to settle slices.
+    deferred_updates: usize,
+    /// `Smoother::settle_slice(1)` calls run between updates (one after each deferring update
+    /// and after each following one until a slice is done), and the longest, ms.
+    settle_slices: usize,
+    max_slice_ms: f64,
     /// Set when relinearisation was lazy, with this threshold.
     #[serde(skip_serializing_if = "Option::is_none")]
     lazy_relinearize_threshold: Option<f64>,
@@ -138,6 +146,8 @@ struct OnlineRow {
     /// 1e-4 relative chi2 of the batch optimum of the graph so far; absent if not within 100.
     #[serde(skip_serializing_if = "Option::is_none")]
     recovery_updates: Option<usize>,
+    /// Settle slices run between those updates.
+    recovery_slices: usize,
     /// One `Smoother::settle` after the last update: its time and where it ends.
     settle_ms: f64,
     chi2_gap_rel_settled: f64,
@@ -335,6 +345,10 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             decrease_tolerance: smoother.decrease_tolerance,
             routine_decrease_tolerance: smoother.routine_decrease_tolerance,
             max_region_variables: smoother.max_region_variables,
+            max_update_work: smoother.max_update_work,
+            deferred_updates: run.deferred,
+            settle_slices: run.slice_s.len(),
+            max_slice_ms: run.slice_s.iter().fold(0.0f64, |m, s| m.max(s * 1e3)),
             lazy_relinearize_threshold: smoother
                 .lazy_relinearization
                 .then_some(smoother.relinearize_threshold),
@@ -342,6 +356,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             ring_window: smoother.ring_window,
             landmark_summaries: smoother.landmark_summaries_active(),
             recovery_updates: run.recovery_updates,
+            recovery_slices: run.recovery_slices,
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {
@@ -441,7 +456,10 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
             o.decrease_tolerance,
             o.max_region_variables
                 .map(|m| format!(", at most ~{m} variables an update"))
-                .unwrap_or_default(),
+                .unwrap_or_default()
+                + &o.max_update_work
+                    .map(|m| format!(", at most ~{m} factor-iterations an update"))
+                    .unwrap_or_default(),
             o.lazy_relinearize_threshold
                 .map(|t| format!(", lazy relinearisation past {t}"))
                 .unwrap_or_default()
@@ -478,9 +496,17 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
         )?;
         writeln!(
             out,
+            "  {} updates deferred work; {} settle slices between updates, the longest {:.1} ms",
+            o.deferred_updates, o.settle_slices, o.max_slice_ms
+        )?;
+        writeln!(
+            out,
             "  after the first loop closure (keyframe 1,000): within 1e-4 of the batch optimum {}",
             o.recovery_updates
-                .map(|n| format!("after {n} updates"))
+                .map(|n| format!(
+                    "after {n} updates (and {} settle slices between them)",
+                    o.recovery_slices
+                ))
                 .unwrap_or_else(|| "not within 100 updates".to_string())
         )?;
         writeln!(

@@ -54,6 +54,14 @@ pub struct SmootherArgs {
     /// later updates or a settle).
     #[arg(long, value_name = "N")]
     pub max_region: Option<usize>,
+    /// Bounded updates by work: at most about N factor-iterations per update (each
+    /// Gauss-Newton iteration costs the factors of its region); what does not fit is finished
+    /// by settle slices between the next updates.
+    #[arg(long, value_name = "N")]
+    pub max_work: Option<usize>,
+    /// Unbounded updates (no work budget).
+    #[arg(long, conflicts_with = "max_work")]
+    pub unbounded: bool,
     /// Lazy relinearisation, as iSAM2's (whose default is 0.1): a variable is relinearised only
     /// once it has moved this far (tangent ∞-norm) from its linearisation point, so updates end
     /// at the optimum of the linear models, and a settle at the batch optimum of their basin.
@@ -99,6 +107,7 @@ impl SmootherArgs {
             self.max_region != Some(0),
             "--max-region must be at least 1"
         );
+        ensure!(self.max_work != Some(0), "--max-work must be at least 1");
         ensure!(
             self.ring_factors != Some(0),
             "--ring-factors must be at least 1"
@@ -119,6 +128,11 @@ impl SmootherArgs {
             },
             surprise_chi2_per_dim: self.surprise_chi2.unwrap_or(base.surprise_chi2_per_dim),
             max_region_variables: self.max_region.or(base.max_region_variables),
+            max_update_work: if self.unbounded {
+                None
+            } else {
+                self.max_work.or(base.max_update_work)
+            },
             relinearize_threshold: self
                 .relinearize_threshold
                 .unwrap_or(base.relinearize_threshold),

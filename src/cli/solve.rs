@@ -277,6 +277,12 @@ struct Summary {
     step_ms_max: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     settle_ms: Option<f64>,
+    /// With --incremental: settle slices run between updates (after updates that deferred
+    /// work past their budget), and the longest, ms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    settle_slices: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    slice_ms_max: Option<f64>,
     /// With --incremental: the smoother settings the run used, so a figure can be reproduced.
     #[serde(skip_serializing_if = "Option::is_none")]
     smoother: Option<SmootherSummary>,
@@ -297,6 +303,8 @@ struct SmootherSummary {
     landmark_summaries: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
     max_region_variables: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    max_update_work: Option<usize>,
 }
 
 fn tangent_order(values: &Values, key: Key) -> &'static str {
@@ -349,6 +357,8 @@ impl Summary {
             step_ms_p99: incremental.then(|| percentile(&step_ms, 0.99)),
             step_ms_max: incremental.then(|| step_ms.iter().copied().fold(0.0, f64::max)),
             settle_ms: incremental.then_some(o.settle_s * 1e3),
+            settle_slices: incremental.then_some(o.slice_s.len()),
+            slice_ms_max: incremental.then(|| o.slice_s.iter().fold(0.0f64, |m, s| m.max(s * 1e3))),
             smoother: incremental.then(|| {
                 let p = &options.smoother;
                 SmootherSummary {
@@ -364,6 +374,7 @@ impl Summary {
                     ring_window: p.ring_window,
                     landmark_summaries: p.landmark_summaries_active(),
                     max_region_variables: p.max_region_variables,
+                    max_update_work: p.max_update_work,
                 }
             }),
         }
@@ -406,6 +417,14 @@ impl Summary {
             writeln!(
                 out,
                 "  update time: median {med:.3} ms, p99 {p99:.3} ms, max {max:.3} ms"
+            )?;
+        }
+        if let (Some(n), Some(max)) = (self.settle_slices, self.slice_ms_max)
+            && n > 0
+        {
+            writeln!(
+                out,
+                "  settle slices between updates (deferred work): {n}, the longest {max:.3} ms"
             )?;
         }
         if let Some(settle) = self.settle_ms {

@@ -107,6 +107,9 @@ pub struct SolveOutcome {
     pub report: Option<SolveReport>,
     /// Time of each `Smoother::update`, seconds (incremental runs only).
     pub step_s: Vec<f64>,
+    /// Time of each settle slice run between updates, seconds (incremental runs only; see
+    /// [`IncrementalRun::slice_s`]).
+    pub slice_s: Vec<f64>,
     /// Time of the closing [`Smoother::settle`] after the last update, seconds (incremental
     /// runs only): what bounded updates left to reach the batch optimum.
     pub settle_s: f64,
@@ -225,6 +228,7 @@ pub fn solve_dataset(
         stages: 0,
         report: None,
         step_s: Vec::new(),
+        slice_s: Vec::new(),
         settle_s: 0.0,
         marginal: None,
         marginal_time_s: 0.0,
@@ -233,6 +237,7 @@ pub fn solve_dataset(
         let run = run_incremental(ds, options.prior_sigma, &options.smoother, clock)?;
         outcome.values = run.values;
         outcome.step_s = run.step_s;
+        outcome.slice_s = run.slice_s;
         outcome.settle_s = run.settle_s;
         outcome.iterations = run.iterations;
     } else {
@@ -280,6 +285,8 @@ pub fn run_incremental(
 ) -> Result<IncrementalRun, IoError> {
     let mut smoother = Smoother::new(params.clone());
     let mut step_s = Vec::with_capacity(ds.poses.len());
+    let mut slice_s = Vec::new();
+    let mut settling = false;
     let mut iterations = 0;
     for (i, step) in incremental_steps(ds).iter().enumerate() {
         let new_values = step_values(ds, step, smoother.estimate());
@@ -301,6 +308,17 @@ pub fn run_incremental(
             .map_err(estimation(&format!("incremental update at {}", step.pose)))?;
         step_s.push(clock.now_s() - t);
         iterations += report.iterations;
+        // Work an update deferred past its budget is finished by settle slices between the
+        // next updates (timed apart: off the update path).
+        if report.deferred || settling {
+            let t = clock.now_s();
+            let progress = smoother
+                .settle_slice(1)
+                .map_err(estimation(&format!("settle slice after {}", step.pose)))?;
+            slice_s.push(clock.now_s() - t);
+            iterations += progress.report.iterations;
+            settling = progress.worth_another();
+        }
     }
     let t = clock.now_s();
     let report = smoother
@@ -311,6 +329,7 @@ pub fn run_incremental(
     Ok(IncrementalRun {
         values: smoother.estimate().clone(),
         step_s,
+        slice_s,
         settle_s,
         iterations,
     })
@@ -323,6 +342,9 @@ pub struct IncrementalRun {
     pub values: Values,
     /// Time of each update, seconds.
     pub step_s: Vec<f64>,
+    /// Time of each settle slice run between updates (after an update that deferred work),
+    /// seconds.
+    pub slice_s: Vec<f64>,
     /// Time of the closing [`Smoother::settle`], seconds.
     pub settle_s: f64,
     /// Gauss-Newton iterations, summed over updates and the settle.

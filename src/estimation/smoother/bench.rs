@@ -23,6 +23,11 @@ pub struct OnlineRun {
     pub iterations: Vec<usize>,
     /// Variables re-eliminated in each update (summed over its iterations).
     pub reeliminated: Vec<usize>,
+    /// Wall time of each [`Smoother::settle_slice`] run between updates (one after an update
+    /// that deferred work, and one after each following update until a slice is done), seconds.
+    pub slice_s: Vec<f64>,
+    /// Updates that deferred work past their budget.
+    pub deferred: usize,
     /// Number of variables at the end.
     pub variables: usize,
     /// Number of factors at the end.
@@ -39,6 +44,8 @@ pub struct OnlineRun {
     /// itself got there), checked by a batch solve after each (untimed); `None` if not within
     /// [`RECOVERY_UPDATES`] updates, or not measured (the run is shorter, or no checkpoints).
     pub recovery_updates: Option<usize>,
+    /// Settle slices run between those updates (after the closing update deferred work).
+    pub recovery_slices: usize,
 }
 
 /// A loop closure is recovered from once the estimate is this close to the batch optimum
@@ -117,15 +124,22 @@ pub fn run_online(
         chi2: Vec::with_capacity(seq.steps.len()),
         iterations: Vec::with_capacity(seq.steps.len()),
         reeliminated: Vec::with_capacity(seq.steps.len()),
+        slice_s: Vec::new(),
+        deferred: 0,
         variables: 0,
         factors: 0,
         checkpoints: Vec::new(),
         settle: None,
         recovery_updates: None,
+        recovery_slices: 0,
     };
     let closure = params.lap_keyframes;
     let mut recovering = !checkpoints.is_empty() && seq.steps.len() > closure;
     let mut graph = Graph::new();
+    // A settle in slices is under way (an update deferred work): one slice after each update,
+    // off the update path, as a daemon would run them between messages.
+    let mut settling = false;
+    let mut slices_at_closure = 0;
     for step in &seq.steps {
         let init = step.initial_values_from(smoother.estimate(), &seq.camera);
         let factors = step.factors();
@@ -136,6 +150,13 @@ pub fn run_online(
         run.chi2.push(report.chi2_after);
         run.iterations.push(report.iterations);
         run.reeliminated.push(report.reeliminated_variables);
+        run.deferred += usize::from(report.deferred);
+        if report.deferred || settling {
+            let t0 = clock();
+            let progress = smoother.settle_slice(1)?;
+            run.slice_s.push(clock() - t0);
+            settling = progress.worth_another();
+        }
         run.variables = report.variables;
         run.factors = report.factors;
         if checkpoints.is_empty() {
@@ -149,11 +170,15 @@ pub fn run_online(
             absolute_error_tol: 1e-12,
             ..SolverParams::with_method(Method::GaussNewton)
         };
+        if step.index + 1 == closure {
+            slices_at_closure = run.slice_s.len();
+        }
         if recovering && step.index >= closure {
             let (_, r) = solve(&graph, smoother.estimate(), &batch)?;
             let taken = step.index - closure + 1;
             if (r.chi2_initial - r.chi2_final) / r.chi2_final <= RECOVERY_GAP {
                 run.recovery_updates = Some(taken);
+                run.recovery_slices = run.slice_s.len() - slices_at_closure;
                 recovering = false;
             } else if taken >= RECOVERY_UPDATES {
                 recovering = false;

@@ -74,6 +74,12 @@ pub(crate) struct LocalReport {
     /// [`LocalEngine::settle`] only: it stopped at its iteration budget, neither converged
     /// nor stalled (a slice of a settle: the next slice goes on from here).
     pub exhausted: bool,
+    /// Work spent: for each Gauss-Newton iteration (and the closing relinearisation) of each
+    /// round, the factors that round holds.
+    pub work: usize,
+    /// [`LocalEngine::optimize`] only: the update stopped at its work budget with more than its
+    /// tolerance still pending.
+    pub deferred: bool,
 }
 
 /// The gradient left on a variable outside the regions solved so far.
@@ -344,6 +350,8 @@ struct RoundReport {
     /// A pinned point moved past the relinearisation threshold: the region wants another
     /// round, which relinearises it.
     pinned_past_threshold: bool,
+    /// Factors the round held (its work per iteration).
+    factors: usize,
 }
 
 impl LocalEngine {
@@ -622,15 +630,18 @@ impl LocalEngine {
     }
 
     /// Adds `seeds` and `hops` rings of their neighbours to the region marked with `epoch`,
-    /// rings only while the region holds fewer than `limit` variables (seeds always join). A
-    /// variable's factors are walked newest first, at most `ring_factors` of them and none older
-    /// than factor `oldest`, so a ring cut short keeps the recent part.
+    /// rings only while the region holds fewer than `limit` variables and the joining
+    /// variables' factors (counted once per variable: an upper bound of what they add to a
+    /// round) fit in `factor_allowance`, which they use up (seeds always join). A variable's
+    /// factors are walked newest first, at most `ring_factors` of them and none older than
+    /// factor `oldest`, so a ring cut short keeps the recent part.
     #[allow(clippy::too_many_arguments)]
     fn expand(
         &mut self,
         seeds: &[u32],
         hops: usize,
         limit: usize,
+        factor_allowance: &mut usize,
         ring_factors: usize,
         oldest: usize,
         epoch: u32,
@@ -642,6 +653,8 @@ impl LocalEngine {
                 self.var_mark[v as usize] = epoch;
                 region.push(v);
                 frontier.push(v);
+                *factor_allowance =
+                    factor_allowance.saturating_sub(self.vars[v as usize].factors.len());
             }
         }
         'rings: for _ in 0..hops {
@@ -667,6 +680,11 @@ impl LocalEngine {
                             break 'rings;
                         }
                         if self.var_mark[n as usize] != epoch {
+                            let cost = self.vars[n as usize].factors.len();
+                            if cost > *factor_allowance {
+                                break 'rings;
+                            }
+                            *factor_allowance -= cost;
                             self.var_mark[n as usize] = epoch;
                             region.push(n);
                             next.push(n);
@@ -709,6 +727,11 @@ impl LocalEngine {
         // Bounded updates spend at most half their budget on the neighbourhood of the new
         // factors, so the rest can go to the largest remainders left by earlier updates.
         let cap = params.max_region_variables.unwrap_or(usize::MAX).max(1);
+        // The work budget: a round costs its factors once per iteration and once more for the
+        // closing relinearisation, so a region joins only what leaves room for about three of
+        // those (the allowance counts a factor once per region variable, twice for most).
+        let budget = params.max_update_work.unwrap_or(usize::MAX);
+        let allowance_of = |work: usize| budget.saturating_sub(work) / 2;
         let ring = params.ring_factors.unwrap_or(usize::MAX);
         if self.update_starts.last().is_none_or(|&s| s < first_new) {
             self.update_starts.push(first_new);
@@ -717,10 +740,12 @@ impl LocalEngine {
             Some(n) => self.update_starts[self.update_starts.len().saturating_sub(n.max(1))],
             None => 0,
         };
+        let mut allowance = allowance_of(0);
         self.expand(
             &seeds,
             hops,
             cap / 2,
+            &mut allowance,
             ring,
             oldest,
             region_epoch,
@@ -732,7 +757,16 @@ impl LocalEngine {
                 .into_iter()
                 .map(|(_, v)| v)
                 .collect();
-            self.expand(&top, 0, usize::MAX, ring, oldest, region_epoch, &mut region);
+            self.expand(
+                &top,
+                0,
+                usize::MAX,
+                &mut allowance,
+                ring,
+                oldest,
+                region_epoch,
+                &mut region,
+            );
         }
         let new_dim: usize = factors[first_new..].iter().map(|f| f.dim()).sum();
         let surprise = new_chi2 > params.surprise_chi2_per_dim * new_dim as f64
@@ -747,8 +781,29 @@ impl LocalEngine {
         loop {
             let tolerance = decrease_tolerance * (chi2_total + report.chi2_delta).max(1e-12);
             region.sort_unstable();
+            // Iterations this round can afford within the budget (the first round at least
+            // one, so the new variables are always solved).
+            let round_factors = self.region_factors(&region);
+            let affordable = (budget.saturating_sub(report.work) / round_factors.max(1))
+                .saturating_sub(1)
+                .min(params.max_iterations);
+            if affordable == 0 && report.iterations > 0 {
+                report.deferred = true;
+                return Ok(report);
+            }
+            let limited = affordable < params.max_iterations;
+            let round_params;
+            let round_params = if limited {
+                round_params = SmootherParams {
+                    max_iterations: affordable.max(1),
+                    ..params.clone()
+                };
+                &round_params
+            } else {
+                params
+            };
             let round = self.solve_region(
-                params,
+                round_params,
                 factors,
                 values,
                 &region,
@@ -767,14 +822,26 @@ impl LocalEngine {
             report.relinearized += round.relinearized;
             report.chi2_delta += round.chi2_delta;
             report.region_variables += region.len();
+            report.work += round.factors * (round.iterations + 1);
+            let total = self.pending_decrease();
+            if limited && round.exhausted {
+                // Out of budget mid-solve: the region is not at its optimum either, and what the
+                // round did not do is pending on no variable (its own are cleared), so the
+                // caller is told to settle.
+                report.deferred = true;
+                return Ok(report);
+            }
             // A landmark that moved far while its summary stood in is relinearised by one more
             // round on the same region (as the round would have done without a summary).
             if round.pinned_past_threshold && repeats < MAX_REPEATS {
                 repeats += 1;
                 continue;
             }
-            let total = self.pending_decrease();
-            if total <= tolerance || region.len() >= self.vars.len() || region.len() >= cap {
+            if total <= tolerance || region.len() >= self.vars.len() {
+                return Ok(report);
+            }
+            if region.len() >= cap {
+                report.deferred = true;
                 return Ok(report);
             }
             // The largest remainders join the region until what stays out is half the tolerance.
@@ -791,22 +858,70 @@ impl LocalEngine {
             hops = (hops * GROW_HOPS).max(1);
             // Region marks stay valid across rounds (same epoch), so growth only adds.
             violators.truncate(cap - region.len());
+            let mut allowance = allowance_of(report.work);
+            // Violators join as seeds do, whatever their rings cost, so the budget cuts them
+            // first.
+            let mut fit = 0;
+            let mut spent = 0usize;
+            for &v in &violators {
+                spent = spent.saturating_add(self.vars[v as usize].factors.len());
+                if spent > allowance {
+                    break;
+                }
+                fit += 1;
+            }
+            violators.truncate(fit);
+            let before = region.len();
             self.expand(
                 &violators,
                 hops,
                 cap,
+                &mut allowance,
                 ring,
                 oldest,
                 region_epoch,
                 &mut region,
             );
-            if region.len() * WHOLE_GRAPH_DIVISOR >= self.vars.len() && self.vars.len() <= cap {
+            if region.len() * WHOLE_GRAPH_DIVISOR >= self.vars.len()
+                && self.vars.len() <= cap
+                && 3 * self.factor_vars.len() <= budget.saturating_sub(report.work)
+            {
                 // A disturbance this wide (a loop closure) reaches the whole graph in a few more
                 // rounds; one round on everything costs less than those.
                 let all: Vec<u32> = (0..self.vars.len() as u32).collect();
-                self.expand(&all, 0, usize::MAX, ring, oldest, region_epoch, &mut region);
+                let mut unlimited = usize::MAX;
+                self.expand(
+                    &all,
+                    0,
+                    usize::MAX,
+                    &mut unlimited,
+                    ring,
+                    oldest,
+                    region_epoch,
+                    &mut region,
+                );
+            }
+            if region.len() == before {
+                // The budget left admits no one: the rest waits for a settle.
+                report.deferred = true;
+                return Ok(report);
             }
         }
+    }
+
+    /// The number of distinct factors touching `region` (a round on it holds at most these).
+    fn region_factors(&mut self, region: &[u32]) -> usize {
+        let epoch = self.next_epoch();
+        let mut n = 0;
+        for &v in region {
+            for &f in &self.vars[v as usize].factors {
+                if self.factor_mark[f as usize] != epoch {
+                    self.factor_mark[f as usize] = epoch;
+                    n += 1;
+                }
+            }
+        }
+        n
     }
 
     /// Whether factors `from..to` reach a point variable (a landmark) that is not among
@@ -885,6 +1000,7 @@ impl LocalEngine {
         report.region_variables = region.len();
         report.converged = round.converged;
         report.exhausted = round.exhausted;
+        report.work = round.factors * (round.iterations + 1);
         Ok(report)
     }
 
@@ -1382,6 +1498,7 @@ impl LocalEngine {
             converged: false,
             exhausted: false,
             pinned_past_threshold: false,
+            factors: round.fidx.len(),
         };
         // Variables that lazy rounds left further than this round's threshold from their
         // linearisation point start from fresh linearisations (else a strict round, `settle`,

@@ -30,6 +30,13 @@
 //!   pass, not every lap. A pose's rings are never cut, so a loop closure's region follows the
 //!   loop.
 //! - Lazy relinearisation past 0.1 (iSAM2's rule), with landmark summaries (`local.rs`).
+//! - *A work budget per update* ([`DEFAULT_UPDATE_WORK`] factor-iterations): a region grows
+//!   and a round iterates only as far as the budget affords. A disturbance that does not fit
+//!   (the first loop closure of a flight) is left bookkept and the update reports
+//!   [`UpdateReport::deferred`]; the caller then runs [`Smoother::settle_slice`] between the
+//!   next updates while [`SettleProgress::worth_another`] says so (`solve --incremental` and
+//!   `bench smoother` do, and time the slices apart from the updates). A slice is one
+//!   whole-graph iteration, so it is not bounded by the update budget.
 //!
 //! [`SmootherParams::exact`] is the other end: the estimate is the batch optimum after every
 //! update, at a cost that grows with every loop. [`SmootherParams::online_flight`] is the
@@ -160,6 +167,15 @@ pub struct SmootherParams {
     /// [`Smoother::settle`] solves the whole graph. `None` (default): every update grows its
     /// region until the remainder is within `decrease_tolerance`.
     pub max_region_variables: Option<usize>,
+    /// [`Engine::Local`]: the work budget of one update, in factor-iterations (each
+    /// Gauss-Newton iteration of a round, and its closing relinearisation, costs the factors the
+    /// round holds). A region grows only while the budget leaves room for about three
+    /// iterations on it, and a round stops at the iterations the budget affords; the first
+    /// round always runs at least one, so the new variables are solved. What does not fit
+    /// stays bookkept as pending and the update reports [`UpdateReport::deferred`]: the caller
+    /// finishes it with [`Smoother::settle_slice`] between updates. Work, not time, so the
+    /// core stays deterministic. `None`: unbounded.
+    pub max_update_work: Option<usize>,
 }
 
 impl Default for SmootherParams {
@@ -180,6 +196,7 @@ impl Default for SmootherParams {
             lazy_relinearization: true,
             ring_factors: Some(20),
             ring_window: Some(20),
+            max_update_work: Some(DEFAULT_UPDATE_WORK),
             ..SmootherParams::exact()
         }
     }
@@ -205,6 +222,7 @@ impl SmootherParams {
             ring_window: None,
             landmark_summaries: true,
             max_region_variables: None,
+            max_update_work: None,
         }
     }
 
@@ -223,6 +241,11 @@ impl SmootherParams {
         }
     }
 }
+
+/// The default's work budget per update, factor-iterations ([`SmootherParams::max_update_work`]):
+/// about 13 ms on the benchmark flight's largest update on this machine, where unbounded the
+/// first loop closure took 120–200 ms in one update.
+pub const DEFAULT_UPDATE_WORK: usize = 10_000;
 
 /// The relinearisation threshold of exact updates and of [`Smoother::settle`] (tangent ∞-norm):
 /// a factor whose variables moved less keeps its linearisation within a Gauss-Newton round.
@@ -249,6 +272,13 @@ pub struct UpdateReport {
     /// variables; 0 for [`Engine::Refactor`]). A block-diagonal estimate: it can underestimate a
     /// loop-wide mode, so [`Smoother::settle`] is the way to be sure.
     pub remainder_chi2: f64,
+    /// Work spent, in factor-iterations (see [`SmootherParams::max_update_work`]; 0 for
+    /// [`Engine::Refactor`]).
+    pub work: usize,
+    /// The update stopped at its budget ([`SmootherParams::max_update_work`] or
+    /// `max_region_variables`) with more than its tolerance still to do: run
+    /// [`Smoother::settle_slice`] between the next updates until one reports `done`.
+    pub deferred: bool,
 }
 
 /// What a slice of an anytime settle ([`Smoother::settle_slice`], [`Smoother::settle_until`])
@@ -263,6 +293,23 @@ pub struct SettleProgress {
     /// The slices' work: iterations, chi2 before the first and after the last, and what is
     /// still bookkept as pending.
     pub report: UpdateReport,
+}
+
+/// Settle slices run between updates (after an update that [deferred](UpdateReport::deferred)
+/// work) go on while each lowers chi2 by more than this fraction of it: new updates keep adding
+/// routine remainders of their own, so [`SettleProgress::done`], the optimum to
+/// [`SETTLE_TOLERANCE`], may not come while the flight goes on, and past this the deferred work
+/// is done (Gauss-Newton's next step buys far less than its last).
+pub const SLICE_CONTINUE_DECREASE: f64 = 1e-5;
+
+impl SettleProgress {
+    /// Whether an online caller should run another slice before its next update: the settle
+    /// is not done and this progress still lowered chi2 by more than
+    /// [`SLICE_CONTINUE_DECREASE`] of it.
+    pub fn worth_another(&self) -> bool {
+        let r = &self.report;
+        !self.done && r.chi2_before - r.chi2_after > SLICE_CONTINUE_DECREASE * r.chi2_after
+    }
 }
 
 /// Position of each variable in the stacked tangent vector.
@@ -466,6 +513,7 @@ impl Smoother {
             total.report.iterations += next.report.iterations;
             total.report.relinearized_factors += next.report.relinearized_factors;
             total.report.reeliminated_variables += next.report.reeliminated_variables;
+            total.report.work += next.report.work;
             total.report.chi2_after = next.report.chi2_after;
             total.report.remainder_chi2 = next.report.remainder_chi2;
             total.report.variables = next.report.variables;
@@ -493,6 +541,8 @@ impl Smoother {
                     relinearized_factors: 0,
                     reeliminated_variables: 0,
                     remainder_chi2: 0.0,
+                    work: 0,
+                    deferred: false,
                 },
                 true,
             ),
@@ -529,6 +579,8 @@ impl Smoother {
             relinearized_factors: r.relinearized,
             reeliminated_variables: r.region_variables,
             remainder_chi2: self.local.pending_decrease(),
+            work: r.work,
+            deferred: r.deferred,
         }
     }
 

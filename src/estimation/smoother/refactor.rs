@@ -236,6 +236,8 @@ impl RefactorEngine {
             relinearized_factors: relinearized,
             reeliminated_variables: reeliminated,
             remainder_chi2: 0.0,
+            work: 0,
+            deferred: false,
         })
     }
 

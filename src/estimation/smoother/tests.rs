@@ -521,6 +521,69 @@ fn bounded_updates_stay_small_and_settle_reaches_the_batch_optimum() {
     assert!((again.chi2_after - again.chi2_before).abs() <= 1e-9 * exact);
 }
 
+/// A work budget bounds each update's work (beyond the one iteration the first round always
+/// gets), the update says when it deferred work, and settle slices run after deferring updates
+/// (as an online caller runs them) with a closing settle end at the batch optimum.
+#[test]
+fn work_budget_bounds_each_update_and_slices_finish_the_deferred_work() {
+    let seq = OnlineSequence::generate(&small_params(70)).unwrap();
+    let budget = 400;
+    let unbounded_params = SmootherParams {
+        max_update_work: None,
+        ..SmootherParams::default()
+    };
+    let mut s = Smoother::new(SmootherParams {
+        max_update_work: Some(budget),
+        ..unbounded_params.clone()
+    });
+    let mut unbounded = Smoother::new(unbounded_params);
+    let mut all: Vec<Box<dyn Factor>> = Vec::new();
+    let mut start = Values::new();
+    let (mut deferred, mut unbounded_over, mut slices) = (0, 0, 0);
+    let mut settling = false;
+    for step in &seq.steps {
+        let init = step.initial_values_from(s.estimate(), &seq.camera);
+        for (k, v) in init.iter() {
+            start.insert_variable(k, v.clone());
+        }
+        let free_init = step.initial_values_from(unbounded.estimate(), &seq.camera);
+        all.extend(step.factors());
+        let report = s.update(step.factors(), init).unwrap();
+        let free = unbounded.update(step.factors(), free_init).unwrap();
+        assert!(
+            report.work <= budget || report.iterations == 1,
+            "step {}: work {} over the budget {budget} in {} iterations",
+            step.index,
+            report.work,
+            report.iterations
+        );
+        unbounded_over += usize::from(free.work > budget);
+        deferred += usize::from(report.deferred);
+        if report.deferred || settling {
+            settling = s.settle_slice(1).unwrap().worth_another();
+            slices += 1;
+        }
+        let exact = total_chi2(&all, s.estimate()).unwrap();
+        assert!(exact.is_finite());
+    }
+    assert!(
+        unbounded_over > 0,
+        "without the budget some update must spend more than {budget}"
+    );
+    assert!(
+        deferred > 0 && slices >= deferred,
+        "{deferred} deferred, {slices} slices"
+    );
+    let (_, batch_chi2) = dense_batch(&all, &start);
+    s.settle().unwrap();
+    let exact = total_chi2(&all, s.estimate()).unwrap();
+    let rel = (exact - batch_chi2).abs() / batch_chi2;
+    assert!(
+        rel < 1e-9,
+        "settled {exact} vs batch {batch_chi2} (rel {rel:e})"
+    );
+}
+
 /// Lazy relinearisation relinearises less than exact updates, its bookkept chi2 stays that of
 /// its linear models (the sum over factors, no drift), and `settle` still ends at the batch
 /// optimum with the factors' own chi2.
