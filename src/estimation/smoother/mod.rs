@@ -243,8 +243,8 @@ impl SmootherParams {
 }
 
 /// The default's work budget per update, factor-iterations ([`SmootherParams::max_update_work`]):
-/// about 13 ms on the benchmark flight's largest update on this machine, where unbounded the
-/// first loop closure took 120–200 ms in one update.
+/// the benchmark flight's largest update took 10–23 ms with it (three runs on a shared 2-core
+/// machine), where unbounded its first loop closure took 120–200 ms in one update.
 pub const DEFAULT_UPDATE_WORK: usize = 10_000;
 
 /// The relinearisation threshold of exact updates and of [`Smoother::settle`] (tangent ∞-norm):
