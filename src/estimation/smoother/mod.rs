@@ -30,8 +30,9 @@
 //!   pass, not every lap. A pose's rings are never cut, so a loop closure's region follows the
 //!   loop.
 //! - Lazy relinearisation past 0.1 (iSAM2's rule), with landmark summaries (`local.rs`).
-//! - *A work budget per update* ([`DEFAULT_UPDATE_WORK`] factor-iterations): a region grows
-//!   and a round iterates only as far as the budget affords. A disturbance that does not fit
+//! - *Optional: a work budget per update* ([`SmootherParams::max_update_work`], not in the
+//!   default; [`SUGGESTED_UPDATE_WORK`] says why): a region grows and a round iterates only as
+//!   far as the budget affords. A disturbance that does not fit
 //!   (the first loop closure of a flight) is left bookkept and the update reports
 //!   [`UpdateReport::deferred`]; the caller then runs [`Smoother::settle_slice`] between the
 //!   next updates while [`SettleProgress::worth_another`] says so (`solve --incremental` and
@@ -196,7 +197,6 @@ impl Default for SmootherParams {
             lazy_relinearization: true,
             ring_factors: Some(20),
             ring_window: Some(20),
-            max_update_work: Some(DEFAULT_UPDATE_WORK),
             ..SmootherParams::exact()
         }
     }
@@ -242,10 +242,12 @@ impl SmootherParams {
     }
 }
 
-/// The default's work budget per update, factor-iterations ([`SmootherParams::max_update_work`]):
-/// the benchmark flight's largest update took 10–23 ms with it (three runs on a shared 2-core
-/// machine), where unbounded its first loop closure took 120–200 ms in one update.
-pub const DEFAULT_UPDATE_WORK: usize = 10_000;
+/// A work budget per update, factor-iterations ([`SmootherParams::max_update_work`], `--max-work`),
+/// as measured: on the 5,000-keyframe benchmark flight the largest update took 10–23 ms with it
+/// (three runs on a shared 2-core machine) where unbounded its first loop closure takes
+/// 120–200 ms; on the 20,000-keyframe flight it deferred 469 updates into 520 whole-graph
+/// slices (the longest 3.3 s) and raised the last lap's p99 to 41 ms, so it is not the default.
+pub const SUGGESTED_UPDATE_WORK: usize = 10_000;
 
 /// The relinearisation threshold of exact updates and of [`Smoother::settle`] (tangent ∞-norm):
 /// a factor whose variables moved less keeps its linearisation within a Gauss-Newton round.
