@@ -23,6 +23,11 @@ use crate::planning::{
 /// At most this many detections wait for their keyframe; a burst beyond it drops the oldest.
 pub const MAX_PENDING_DETECTIONS: usize = 1024;
 
+/// The farthest a candidate may start from the vehicle (m): its straight lead-in is planned
+/// step by step, and a library is local to its map (found by fuzzing: an ODOMETRY 8,450 km out
+/// made one planning cycle take seconds).
+pub const MAX_LEAD_IN_M: f64 = 10_000.0;
+
 /// Why a detection or a sample was not used.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -526,6 +531,20 @@ impl Mapper {
         if self.landmarks.is_empty() {
             return Err(DaemonError::NoMap);
         }
+        if let Ok(here) = self.smoother.estimate().get::<UavPose>(current) {
+            for c in candidates {
+                if let Some(w) = c.waypoints.first() {
+                    let d = (Vector3::from(*w) - here.p_world).norm();
+                    if d.is_nan() || d > MAX_LEAD_IN_M {
+                        return Err(DaemonError::FarFromLibrary {
+                            candidate: c.name.clone(),
+                            distance_m: d,
+                            max_m: MAX_LEAD_IN_M,
+                        });
+                    }
+                }
+            }
+        }
         let settle = self.smoother.settle()?;
         let values = self.smoother.estimate();
         let dims: Vec<(Key, usize)> = values.iter().map(|(k, v)| (k, v.dim())).collect();
@@ -619,6 +638,23 @@ mod tests {
         assert_eq!(m.drops().get(&DropReason::DetectionBurst), Some(&10));
         assert_eq!(m.pending.len(), MAX_PENDING_DETECTIONS);
         assert_eq!(m.pending[0].track_id, 110, "the oldest went first");
+    }
+
+    #[test]
+    fn a_library_far_from_the_vehicle_is_refused_before_any_work() {
+        let mut m = mapper_with_keyframes();
+        m.on_detection(detection(3.0, None)).unwrap();
+        let params = crate::planning::default_planner_params();
+        let near = Candidate::from_waypoints("near", vec![[30.0, 0.0, 10.0]]);
+        let far = Candidate::from_waypoints("far", vec![[8.45e6, 0.0, 10.0]]);
+        let e = m
+            .plan(&[near, far], Vector3::new(50.0, 0.0, 10.0), &params)
+            .unwrap_err();
+        assert!(
+            matches!(&e, DaemonError::FarFromLibrary { candidate, .. } if candidate == "far"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("8449982 m"), "{e}");
     }
 
     #[test]

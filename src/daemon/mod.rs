@@ -66,6 +66,20 @@ pub enum DaemonError {
     /// Planning was asked for before any landmark was mapped.
     #[error("no map yet")]
     NoMap,
+    /// A candidate starts implausibly far from the vehicle's estimate (the map frame and the
+    /// library disagree, or the estimate is corrupt): planning would expand a lead-in of
+    /// that length.
+    #[error(
+        "candidate {candidate} starts {distance_m:.0} m from the vehicle, more than {max_m:.0} m:          the map frame and the library disagree"
+    )]
+    FarFromLibrary {
+        /// The candidate.
+        candidate: String,
+        /// Its first waypoint's distance from the current estimate (m).
+        distance_m: f64,
+        /// The limit (m).
+        max_m: f64,
+    },
     /// From the smoother.
     #[error(transparent)]
     Estimation(#[from] EstimationError),
