@@ -531,6 +531,8 @@ impl Mapper {
         if self.landmarks.is_empty() {
             return Err(DaemonError::NoMap);
         }
+        let settle = self.smoother.settle()?;
+        // From the settled estimate: the start the planner expands every candidate from.
         if let Ok(here) = self.smoother.estimate().get::<UavPose>(current) {
             for c in candidates {
                 if let Some(w) = c.waypoints.first() {
@@ -545,7 +547,6 @@ impl Mapper {
                 }
             }
         }
-        let settle = self.smoother.settle()?;
         let values = self.smoother.estimate();
         let dims: Vec<(Key, usize)> = values.iter().map(|(k, v)| (k, v.dim())).collect();
         let linear = self
@@ -641,7 +642,7 @@ mod tests {
     }
 
     #[test]
-    fn a_library_far_from_the_vehicle_is_refused_before_any_work() {
+    fn a_library_far_from_the_vehicle_is_refused_before_planning() {
         let mut m = mapper_with_keyframes();
         m.on_detection(detection(3.0, None)).unwrap();
         let params = crate::planning::default_planner_params();
