@@ -3,42 +3,14 @@
 //! coming back, the flight controller rebooting (its clock restarting), a negative variance in
 //! ODOMETRY's covariance, and MAVLink 1 frames from a ground station.
 
-use std::path::Path;
-
 use mavlink::MavlinkVersion;
-use sightline::daemon::demo::{Flight, demo_config};
 use sightline::daemon::mapper::DropReason;
-use sightline::estimation::smoother::SmootherParams;
 use sightline::mav::dialect::{COMMAND_LONG_DATA, MavCmd, MavMessage, MavResult};
 use sightline::mav::frame::{DecodeEvent, FrameDecoder, FrameEncoder};
-use sightline::perception::IdentificationMode;
 use sightline::sitl::autopilot::Out;
-use sightline::sitl::world::World;
 
-fn world() -> World {
-    World::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/worlds/one-landmark.toml"))
-        .unwrap()
-}
-
-fn flight() -> Flight {
-    let w = world();
-    let cfg = demo_config(&w, None).unwrap();
-    Flight::new(
-        &w,
-        1,
-        &cfg,
-        IdentificationMode::Viewpoint,
-        SmootherParams::default(),
-        None,
-    )
-    .unwrap()
-}
-
-const MAX_S: f64 = 600.0;
-
-fn goal_error(f: &Flight, truth: &sightline::sitl::sim::TruthSample) -> f64 {
-    (truth.p_world - f.ap.sim().world.goal_world).norm()
-}
+mod common;
+use common::{MAX_S, flight, goal_error};
 
 #[test]
 fn a_camera_feed_that_stops_is_reported_asked_for_again_and_the_flight_goes_on() {

@@ -3,40 +3,12 @@
 //! fields, an unknown track id mid-flight, detections older than the map, a mission upload that
 //! gets an error ACK, and a clean stop of the live daemon with its tlog flushed.
 
-use std::path::Path;
-
-use sightline::daemon::demo::{Flight, demo_config};
 use sightline::daemon::mapper::DropReason;
-use sightline::estimation::smoother::SmootherParams;
 use sightline::mav::dialect::{MavCmd, MavMessage, MavMissionResult, MavMissionType};
-use sightline::perception::IdentificationMode;
 use sightline::sitl::autopilot::Out;
-use sightline::sitl::world::World;
 
-fn world() -> World {
-    World::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("sitl/worlds/one-landmark.toml"))
-        .unwrap()
-}
-
-fn flight() -> Flight {
-    let w = world();
-    let cfg = demo_config(&w, None).unwrap();
-    Flight::new(
-        &w,
-        1,
-        &cfg,
-        IdentificationMode::Viewpoint,
-        SmootherParams::default(),
-        None,
-    )
-    .unwrap()
-}
-
-fn goal_error(f: &Flight, truth: &sightline::sitl::sim::TruthSample) -> f64 {
-    (truth.p_world - f.ap.sim().world.goal_world).norm()
-}
-
-const MAX_S: f64 = 600.0;
+mod common;
+use common::{MAX_S, flight, goal_error};
 
 #[test]
 fn autopilot_silent_for_5_s_pauses_uploads_keeps_the_map_and_asks_for_streams_again() {
