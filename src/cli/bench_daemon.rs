@@ -44,6 +44,11 @@ struct LargeMap {
     plan_ms: f64,
     chosen: String,
     settle_iterations: usize,
+    /// chi2 the settle before planning left above the full settle's, relative.
+    chi2_left_rel: f64,
+    /// The two stages after the settle, run again on the same (settled) map.
+    marginals_ms: f64,
+    planner_ms: f64,
     simulated_s: f64,
     wall_s: f64,
 }
@@ -241,10 +246,13 @@ fn large_map(args: &BenchDaemonArgs, base: &World) -> anyhow::Result<LargeMap> {
     while f.daemon.trigger_to_count_ms.is_empty() && (f.now_us as f64) * 1e-6 < limit_s {
         f.step(&mut |_, _| true)?;
     }
-    let _ = std::fs::remove_dir_all(&dir);
     let Some(&count_ms) = f.daemon.trigger_to_count_ms.first() else {
+        let _ = std::fs::remove_dir_all(&dir);
         anyhow::bail!("the large survey took no decision in {limit_s} s of flight");
     };
+    let breakdown = stages(&mut f);
+    let _ = std::fs::remove_dir_all(&dir);
+    let (chi2_left_rel, marginals_ms, planner_ms) = breakdown?;
     Ok(LargeMap {
         keyframes: f.daemon.pipeline.mapper().num_keyframes(),
         landmarks: f.daemon.pipeline.mapper().num_landmarks(),
@@ -262,9 +270,44 @@ fn large_map(args: &BenchDaemonArgs, base: &World) -> anyhow::Result<LargeMap> {
             .decisions
             .first()
             .map_or(0, |d| d.settle_iterations),
+        chi2_left_rel,
+        marginals_ms,
+        planner_ms,
         simulated_s: f.now_us as f64 * 1e-6,
         wall_s: wall.elapsed().as_secs_f64(),
     })
+}
+
+/// Where the planning cycle's time goes, measured on the map as the flight left it (settled for
+/// planning): the chi2 the settle before planning left above a full settle (relative), then the
+/// joint marginals and the planner run again on it (ms).
+fn stages(f: &mut Flight) -> anyhow::Result<(f64, f64, f64)> {
+    use sightline::planning::{Belief, Planner};
+    let pipeline = &mut f.daemon.pipeline;
+    let (candidates, goal, params) = {
+        let (c, g, p) = pipeline.planning_inputs();
+        (c.to_vec(), g, *p)
+    };
+    let mapper = pipeline.mapper_mut();
+    let chi2_planned = mapper.smoother().chi2();
+    let full = mapper.settle()?;
+    let chi2_left_rel = (chi2_planned - full.chi2_after) / full.chi2_after;
+    let t = Instant::now();
+    let marginals = mapper.smoother().marginals()?;
+    let marginals_ms = t.elapsed().as_secs_f64() * 1e3;
+    let current = mapper
+        .current_pose_key()
+        .ok_or_else(|| anyhow::anyhow!("no keyframe"))?;
+    let belief = Belief {
+        estimate: mapper.smoother().estimate(),
+        current_pose: current,
+        preserved: mapper.preserved(),
+        marginals: &marginals,
+    };
+    let t = Instant::now();
+    Planner::plan(&belief, &candidates, goal, &params)?;
+    let planner_ms = t.elapsed().as_secs_f64() * 1e3;
+    Ok((chi2_left_rel, marginals_ms, planner_ms))
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -336,6 +379,9 @@ pub fn run(args: BenchDaemonArgs) -> anyhow::Result<ExitCode> {
             "plan_ms": l.plan_ms,
             "chosen": l.chosen,
             "settle_iterations": l.settle_iterations,
+            "settle_chi2_left_rel": l.chi2_left_rel,
+            "marginals_ms": l.marginals_ms,
+            "planner_ms": l.planner_ms,
             "simulated_s": l.simulated_s,
             "wall_s": l.wall_s,
             "peak_rss_mb": peak_rss_mb().unwrap_or(f64::NAN),
@@ -368,12 +414,16 @@ pub fn run(args: BenchDaemonArgs) -> anyhow::Result<ExitCode> {
         );
         if let Some(l) = &large {
             println!(
-                "large map: {} keyframes, {} landmarks, {} candidates: trigger -> MISSION_COUNT {:.0} ms (settle + plan {:.0} ms), chose {}; {:.0} s flown in {:.0} s, peak RSS {:.0} MB",
+                "large map: {} keyframes, {} landmarks, {} candidates: trigger -> MISSION_COUNT {:.0} ms (settle + plan {:.0} ms: settle {} iterations leaving {:.1e} of chi2, then marginals {:.0} ms and planner {:.0} ms when run again), chose {}; {:.0} s flown in {:.0} s, peak RSS {:.0} MB",
                 l.keyframes,
                 l.landmarks,
                 l.candidates,
                 l.trigger_to_mission_count_ms,
                 l.plan_ms,
+                l.settle_iterations,
+                l.chi2_left_rel,
+                l.marginals_ms,
+                l.planner_ms,
                 l.chosen,
                 l.simulated_s,
                 l.wall_s,

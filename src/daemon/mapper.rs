@@ -16,9 +16,7 @@ use crate::estimation::smoother::{Smoother, SmootherParams, UpdateReport};
 use crate::estimation::{Key, Point3, UavPose, Values};
 use crate::mav::adapter::{Detection, DetectionFrame, OdometrySample};
 use crate::perception::LosStore;
-use crate::planning::{
-    Belief, Candidate, Layout, PlanReport, Planner, PlannerParams, SparseInformation,
-};
+use crate::planning::{Belief, Candidate, MarginalSource, PlanReport, Planner, PlannerParams};
 
 /// At most this many detections wait for their keyframe; a burst beyond it drops the oldest.
 pub const MAX_PENDING_DETECTIONS: usize = 1024;
@@ -27,6 +25,30 @@ pub const MAX_PENDING_DETECTIONS: usize = 1024;
 /// step by step, and a library is local to its map (found by fuzzing: an ODOMETRY 8,450 km out
 /// made one planning cycle take seconds).
 pub const MAX_LEAD_IN_M: f64 = 10_000.0;
+
+/// Before planning, the map is settled one whole-graph Gauss-Newton iteration at a time until an
+/// iteration lowers chi2 by less than this fraction of it. Near the optimum each iteration's
+/// decrease is roughly the square of the last one's (at 5,000 keyframes: 4e-2, 5e-5, 3e-10), so
+/// what is left after a step this small is far below anything a plan can tell apart, and the
+/// iterations that would only confirm the optimum to
+/// [`SETTLE_TOLERANCE`](crate::estimation::smoother::SETTLE_TOLERANCE) (one factorisation of
+/// the whole graph each) are not paid for while the vehicle waits for its mission. `bench
+/// daemon` measures the chi2 left against a full settle.
+pub const PLAN_SETTLE_DECREASE: f64 = 1e-4;
+
+/// The smoother's joint marginals at its estimate, built when the planner asks for them (every
+/// factor linearised in parallel, one block ordering): the planner asks once, side by side with
+/// gathering the preserved lines of sight, so the two overlap.
+struct OnDemand<'a>(&'a Smoother);
+
+impl MarginalSource for OnDemand<'_> {
+    fn joint_covariance(
+        &self,
+        keys: &[Key],
+    ) -> Result<nalgebra::DMatrix<f64>, crate::estimation::EstimationError> {
+        self.0.marginals()?.joint_covariance(keys)
+    }
+}
 
 /// Why a detection or a sample was not used.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
@@ -519,8 +541,66 @@ impl Mapper {
         })
     }
 
-    /// One settle (the batch optimum), then the planner over `candidates` from the latest
-    /// keyframe towards `goal_map`.
+    /// The full settle: the batch optimum to the smoother's tolerance.
+    pub fn settle(&mut self) -> Result<UpdateReport, DaemonError> {
+        Ok(self.smoother.settle()?)
+    }
+
+    /// The settle before planning: whole-graph Gauss-Newton iterations (settle slices) until
+    /// one lowers chi2 by less than [`PLAN_SETTLE_DECREASE`] of it or the settle is done; a
+    /// slice that does not lower chi2 (Gauss-Newton stalled), or more slices than the
+    /// smoother's iteration limit, hand over to the full [`Smoother::settle`], which finishes
+    /// with Levenberg-Marquardt.
+    pub fn settle_for_planning(&mut self) -> Result<UpdateReport, DaemonError> {
+        let limit = self.smoother.params().max_iterations.max(1);
+        let mut total: Option<UpdateReport> = None;
+        for _ in 0..limit {
+            let slice = self.smoother.settle_slice(1)?;
+            let r = slice.report;
+            let decrease = r.chi2_before - r.chi2_after;
+            let total = match &mut total {
+                None => total.insert(r.clone()),
+                Some(t) => {
+                    t.iterations += r.iterations;
+                    t.relinearized_factors += r.relinearized_factors;
+                    t.reeliminated_variables += r.reeliminated_variables;
+                    t.work += r.work;
+                    t.chi2_after = r.chi2_after;
+                    t.remainder_chi2 = r.remainder_chi2;
+                    t.variables = r.variables;
+                    t.factors = r.factors;
+                    t
+                }
+            };
+            if slice.done {
+                return Ok(total.clone());
+            }
+            if decrease.is_nan() || decrease <= 0.0 {
+                break;
+            }
+            if decrease < PLAN_SETTLE_DECREASE * r.chi2_after.abs().max(f64::MIN_POSITIVE) {
+                return Ok(total.clone());
+            }
+        }
+        // Stalled or slow: the full settle.
+        let full = self.smoother.settle()?;
+        Ok(match total {
+            None => full,
+            Some(mut t) => {
+                t.iterations += full.iterations;
+                t.relinearized_factors += full.relinearized_factors;
+                t.reeliminated_variables += full.reeliminated_variables;
+                t.work += full.work;
+                t.chi2_after = full.chi2_after;
+                t.remainder_chi2 = full.remainder_chi2;
+                t
+            }
+        })
+    }
+
+    /// The settle before planning ([`Self::settle_for_planning`]), then the planner over
+    /// `candidates` from the latest keyframe towards `goal_map`, with the joint marginals of
+    /// the settled map.
     pub fn plan(
         &mut self,
         candidates: &[Candidate],
@@ -531,7 +611,7 @@ impl Mapper {
         if self.landmarks.is_empty() {
             return Err(DaemonError::NoMap);
         }
-        let settle = self.smoother.settle()?;
+        let settle = self.settle_for_planning()?;
         // From the settled estimate: the start the planner expands every candidate from.
         if let Ok(here) = self.smoother.estimate().get::<UavPose>(current) {
             for c in candidates {
@@ -548,19 +628,11 @@ impl Mapper {
             }
         }
         let values = self.smoother.estimate();
-        let dims: Vec<(Key, usize)> = values.iter().map(|(k, v)| (k, v.dim())).collect();
-        let linear = self
-            .smoother
-            .factors()
-            .iter()
-            .map(|f| f.linearize(values))
-            .collect::<Result<Vec<_>, _>>()?;
-        let info = SparseInformation::from_linear_factors(Layout::new(&dims), &linear)?;
         let belief = Belief {
             estimate: values,
             current_pose: current,
             preserved: &self.preserved,
-            marginals: &info,
+            marginals: &OnDemand(&self.smoother),
         };
         let report = Planner::plan(&belief, candidates, goal_map, params)?;
         Ok((settle, report))
@@ -676,5 +748,44 @@ mod tests {
             .get::<crate::estimation::Point3>(Key::landmark(7))
             .unwrap();
         assert!(l.0.iter().all(|x| x.is_finite()), "{l:?}");
+    }
+
+    #[test]
+    fn the_settle_before_planning_ends_where_the_full_settle_ends() {
+        // A loop whose one landmark, seen at the start and again at the end from the same
+        // relative place, disagrees with the drifting odometry: the online smoother leaves work
+        // for the settle.
+        let mut m = Mapper::new(
+            KeyframeConfig::default(),
+            NoiseConfig::default(),
+            &CameraConfig::default(),
+            SmootherParams::online_flight(),
+        );
+        let (mut t, mut x, mut y) = (0.0, 0.0, 0.0);
+        let side = 20;
+        for (dx, dy, yaw) in [
+            (2.0, 0.0, 0.0),
+            (0.0, 2.0, 1.5),
+            (-2.0, 0.0, 3.1),
+            (0.0, -2.0, -1.6),
+        ] {
+            for _ in 0..side {
+                (x, y) = (x + dx * 1.01, y + dy);
+                m.on_odometry(&sample(t, x, y, yaw, 0)).unwrap();
+                if t < 3.5 || t > 4.0 * f64::from(side) - 3.5 {
+                    m.on_detection(detection(t, None)).unwrap();
+                }
+                t += 1.0;
+            }
+        }
+        let planned = m.settle_for_planning().unwrap();
+        let chi2_planned = m.smoother().chi2();
+        let full = m.settle().unwrap();
+        assert!(planned.iterations >= 1, "{planned:?}");
+        let left = (chi2_planned - full.chi2_after) / full.chi2_after;
+        assert!(
+            left.abs() < 1e-6,
+            "left {left:e}: {planned:?} then {full:?}"
+        );
     }
 }

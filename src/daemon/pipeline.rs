@@ -210,6 +210,11 @@ impl Pipeline {
         &mut self.mapper
     }
 
+    /// What a planning cycle plans with: the library, the goal (map frame), the parameters.
+    pub fn planning_inputs(&self) -> (&[Candidate], Vector3<f64>, &PlannerParams) {
+        (&self.candidates, self.goal_map, &self.params)
+    }
+
     /// The last plan report (for figures and reports).
     pub fn last_report(&self) -> Option<&PlanReport> {
         self.last_report.as_ref()

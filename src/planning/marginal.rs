@@ -126,32 +126,91 @@ pub struct SparseInformation {
 
 impl SparseInformation {
     /// Accumulates `Σ AᵀA` of whitened linear factors over the variables of `layout`.
+    ///
+    /// Assembled by blocks: the factors' block pairs (a few per factor) are sorted, each block
+    /// summed densely in factor order, and written out column by column already in the sorted
+    /// (col, row) order, instead of sorting every scalar product (tens per factor).
     pub fn from_linear_factors(
         layout: Layout,
         factors: &[LinearFactor],
     ) -> Result<Self, EstimationError> {
-        let mut t = Vec::new();
-        for f in factors {
-            let offs: Vec<(usize, usize)> = f
-                .keys
-                .iter()
-                .map(|&k| layout.block(k))
-                .collect::<Result<_, _>>()?;
-            for (a, &(oa, da)) in offs.iter().enumerate() {
-                for (b, &(ob, db)) in offs.iter().enumerate() {
-                    let m = f.jacobians[a].transpose() * &f.jacobians[b];
-                    for i in 0..da {
-                        for j in 0..db {
-                            let (r, c) = (oa + i, ob + j);
-                            if r >= c {
-                                t.push((r, c, m[(i, j)]));
-                            }
-                        }
+        use rayon::prelude::*;
+        // (column block offset, row block offset, factor, its row key, its column key), row
+        // block at or below the column block: the lower triangle's blocks.
+        let mut pairs: Vec<(usize, usize, u32, u8, u8)> = Vec::new();
+        let mut offs: Vec<usize> = Vec::new();
+        for (fi, f) in factors.iter().enumerate() {
+            if f.keys.len() != f.jacobians.len() || f.keys.len() > usize::from(u8::MAX) {
+                return Err(EstimationError::DimensionMismatch {
+                    what: "linear factor keys against its Jacobian blocks",
+                    expected: f.keys.len(),
+                    found: f.jacobians.len(),
+                });
+            }
+            offs.clear();
+            for &k in &f.keys {
+                let (o, d) = layout.block(k)?;
+                let j = &f.jacobians[offs.len()];
+                if j.ncols() != d {
+                    return Err(EstimationError::DimensionMismatch {
+                        what: "linear factor Jacobian columns against its variable",
+                        expected: d,
+                        found: j.ncols(),
+                    });
+                }
+                offs.push(o);
+            }
+            for (a, &oa) in offs.iter().enumerate() {
+                for (b, &ob) in offs.iter().enumerate() {
+                    if oa >= ob {
+                        pairs.push((ob, oa, fi as u32, a as u8, b as u8));
                     }
                 }
             }
         }
-        Ok(Self::from_lower_triplets(layout, t))
+        pairs.par_sort_unstable();
+        // One group per column block; each written out independently.
+        let mut groups: Vec<std::ops::Range<usize>> = Vec::new();
+        let mut start = 0;
+        for i in 1..=pairs.len() {
+            if i == pairs.len() || pairs[i].0 != pairs[start].0 {
+                groups.push(start..i);
+                start = i;
+            }
+        }
+        let columns: Vec<Vec<(usize, usize, f64)>> = groups
+            .into_par_iter()
+            .map(|g| {
+                let group = &pairs[g];
+                let col0 = group[0].0;
+                let mut blocks: Vec<(usize, DMatrix<f64>)> = Vec::new();
+                for &(_, row0, fi, a, b) in group {
+                    let f = &factors[fi as usize];
+                    let m = f.jacobians[usize::from(a)].transpose() * &f.jacobians[usize::from(b)];
+                    match blocks.last_mut() {
+                        Some((r, acc)) if *r == row0 => *acc += m,
+                        _ => blocks.push((row0, m)),
+                    }
+                }
+                let dc = blocks[0].1.ncols();
+                let mut out = Vec::with_capacity(blocks.iter().map(|b| b.1.len()).sum());
+                for j in 0..dc {
+                    let c = col0 + j;
+                    for (row0, m) in &blocks {
+                        for i in 0..m.nrows() {
+                            if row0 + i >= c {
+                                out.push((row0 + i, c, m[(i, j)]));
+                            }
+                        }
+                    }
+                }
+                out
+            })
+            .collect();
+        Ok(SparseInformation {
+            layout,
+            lower: columns.concat(),
+        })
     }
 
     /// Linearises every factor of `graph` at `values` (the MAP estimate) and accumulates the
@@ -426,5 +485,91 @@ impl MarginalSource for crate::estimation::marginals::Marginals {
     /// GTSAM-style batch marginals: one factorisation with `keys` last per request.
     fn joint_covariance(&self, keys: &[Key]) -> Result<DMatrix<f64>, EstimationError> {
         crate::estimation::marginals::Marginals::joint_covariance(self, keys)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DVector;
+
+    /// The block assembly against the plain sum of every scalar product `AᵀA`, over factors of
+    /// one, two and three keys of mixed dimensions, repeated pairs included.
+    #[test]
+    fn block_assembly_equals_the_scalar_sum_of_products() {
+        let keys: Vec<(Key, usize)> = (0..6)
+            .map(|i| {
+                if i % 2 == 0 {
+                    (Key::pose(i), 4)
+                } else {
+                    (Key::landmark(i), 3)
+                }
+            })
+            .collect();
+        let layout = Layout::new(&keys);
+        let mut seed = 7u64;
+        let mut next = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        let sets: [&[usize]; 6] = [&[0], &[0, 1], &[2, 1], &[1, 0], &[3, 4, 5], &[5, 2]];
+        let factors: Vec<LinearFactor> = sets
+            .iter()
+            .map(|set| LinearFactor {
+                keys: set.iter().map(|&i| keys[i].0).collect(),
+                b: DVector::zeros(3),
+                jacobians: set
+                    .iter()
+                    .map(|&i| DMatrix::from_fn(3, keys[i].1, |_, _| next()))
+                    .collect(),
+            })
+            .collect();
+        let n = layout.dim();
+        let mut dense = DMatrix::<f64>::zeros(n, n);
+        for f in &factors {
+            let mut a = DMatrix::<f64>::zeros(3, n);
+            for (k, j) in f.keys.iter().zip(&f.jacobians) {
+                let (o, d) = layout.block(*k).unwrap();
+                a.view_mut((0, o), (3, d)).copy_from(j);
+            }
+            dense += a.transpose() * a;
+        }
+        let info = SparseInformation::from_linear_factors(layout, &factors).unwrap();
+        let entries = info.lower_entries();
+        assert!(
+            entries
+                .windows(2)
+                .all(|w| (w[0].1, w[0].0) < (w[1].1, w[1].0))
+        );
+        let mut rebuilt = DMatrix::<f64>::zeros(n, n);
+        for &(r, c, v) in entries {
+            assert!(r >= c);
+            rebuilt[(r, c)] = v;
+            rebuilt[(c, r)] = v;
+        }
+        assert!((rebuilt - dense).amax() < 1e-12);
+    }
+
+    #[test]
+    fn a_jacobian_of_the_wrong_width_is_an_error_not_a_panic() {
+        let k = Key::pose(0);
+        let layout = Layout::new(&[(k, 4)]);
+        let f = LinearFactor {
+            keys: vec![k],
+            b: DVector::zeros(3),
+            jacobians: vec![DMatrix::zeros(3, 3)],
+        };
+        let e = SparseInformation::from_linear_factors(layout, &[f]).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                EstimationError::DimensionMismatch {
+                    expected: 4,
+                    found: 3,
+                    ..
+                }
+            ),
+            "{e}"
+        );
     }
 }
