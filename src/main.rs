@@ -41,6 +41,16 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // glibc's fastbins keep every small block freed (a whole-graph settle of the smoother frees
+    // hundreds of thousands of Jacobians at 20,000 keyframes) until the next large allocation,
+    // which then consolidates them all at once: 30–115 ms landing on the smoother update after
+    // each settle slice (issue 14). Without fastbins frees coalesce as they happen; tcache
+    // still serves small allocations. Before any thread starts.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets a parameter of glibc's allocator; no allocation is in flight.
+    unsafe {
+        libc::mallopt(libc::M_MXFAST, 0);
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => cli::daemon::demo(args),
