@@ -148,6 +148,12 @@ struct OnlineRow {
     recovery_updates: Option<usize>,
     /// Settle slices run between those updates.
     recovery_slices: usize,
+    /// The relative chi2 gap to the batch optimum after the closing update, and after the
+    /// last update checked (the one that recovered, or the 100th).
+    recovery_gap_rel_first: f64,
+    recovery_gap_rel_last: f64,
+    /// That gap after each update checked, in order.
+    recovery_gaps_rel: Vec<f64>,
     /// One `Smoother::settle` after the last update: its time and where it ends.
     settle_ms: f64,
     chi2_gap_rel_settled: f64,
@@ -357,6 +363,9 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             landmark_summaries: smoother.landmark_summaries_active(),
             recovery_updates: run.recovery_updates,
             recovery_slices: run.recovery_slices,
+            recovery_gap_rel_first: run.recovery_gaps.first().copied().unwrap_or(f64::NAN),
+            recovery_gap_rel_last: run.recovery_gaps.last().copied().unwrap_or(f64::NAN),
+            recovery_gaps_rel: run.recovery_gaps.clone(),
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {
@@ -458,7 +467,7 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
                 .map(|m| format!(", at most ~{m} variables an update"))
                 .unwrap_or_default()
                 + &o.max_update_work
-                    .map(|m| format!(", at most ~{m} factor-iterations an update"))
+                    .map(|m| format!(", at most ~{m} Jacobian entries of work an update"))
                     .unwrap_or_default(),
             o.lazy_relinearize_threshold
                 .map(|t| format!(", lazy relinearisation past {t}"))
@@ -508,6 +517,11 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
                     o.recovery_slices
                 ))
                 .unwrap_or_else(|| "not within 100 updates".to_string())
+        )?;
+        writeln!(
+            out,
+            "  (relative gap {:.1e} after the closing update, {:.1e} after the last checked)",
+            o.recovery_gap_rel_first, o.recovery_gap_rel_last
         )?;
         writeln!(
             out,

@@ -54,9 +54,10 @@ pub struct SmootherArgs {
     /// later updates or a settle).
     #[arg(long, value_name = "N")]
     pub max_region: Option<usize>,
-    /// Bounded updates by work: at most about N factor-iterations per update (each
-    /// Gauss-Newton iteration costs the factors of its region); what does not fit is finished
-    /// by settle slices between the next updates.
+    /// Bounded updates by work: at most about N Jacobian entries per update, summed over its
+    /// Gauss-Newton iterations (each iteration costs the Jacobian entries of its region's
+    /// factors: 27 for a landmark observation, 72 for a 3-D odometry factor); what does not
+    /// fit is finished by settle slices between the next updates.
     #[arg(long, value_name = "N")]
     pub max_work: Option<usize>,
     /// Unbounded updates (no work budget).

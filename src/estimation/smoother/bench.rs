@@ -46,6 +46,10 @@ pub struct OnlineRun {
     pub recovery_updates: Option<usize>,
     /// Settle slices run between those updates (after the closing update deferred work).
     pub recovery_slices: usize,
+    /// The relative chi2 gap to the batch optimum of the graph so far after each update
+    /// checked for recovery (from the closing update on, until recovered or
+    /// [`RECOVERY_UPDATES`] updates).
+    pub recovery_gaps: Vec<f64>,
 }
 
 /// A loop closure is recovered from once the estimate is this close to the batch optimum
@@ -132,6 +136,7 @@ pub fn run_online(
         settle: None,
         recovery_updates: None,
         recovery_slices: 0,
+        recovery_gaps: Vec::new(),
     };
     let closure = params.lap_keyframes;
     let mut recovering = !checkpoints.is_empty() && seq.steps.len() > closure;
@@ -176,7 +181,9 @@ pub fn run_online(
         if recovering && step.index >= closure {
             let (_, r) = solve(&graph, smoother.estimate(), &batch)?;
             let taken = step.index - closure + 1;
-            if (r.chi2_initial - r.chi2_final) / r.chi2_final <= RECOVERY_GAP {
+            let gap = (r.chi2_initial - r.chi2_final) / r.chi2_final;
+            run.recovery_gaps.push(gap);
+            if gap <= RECOVERY_GAP {
                 run.recovery_updates = Some(taken);
                 run.recovery_slices = run.slice_s.len() - slices_at_closure;
                 recovering = false;

@@ -75,7 +75,7 @@ pub(crate) struct LocalReport {
     /// nor stalled (a slice of a settle: the next slice goes on from here).
     pub exhausted: bool,
     /// Work spent: for each Gauss-Newton iteration (and the closing relinearisation) of each
-    /// round, the factors that round holds.
+    /// round, the summed cost (Jacobian entries) of the factors that round holds.
     pub work: usize,
     /// [`LocalEngine::optimize`] only: the update stopped at its work budget with more than its
     /// tolerance still pending.
@@ -172,6 +172,13 @@ pub(crate) struct LocalEngine {
     vars: Vec<Var>,
     /// Per factor: its variables, in the factor's key order.
     factor_vars: Vec<Vec<u32>>,
+    /// Per factor: its work per Gauss-Newton iteration, the entries of its Jacobian (residual
+    /// rows times the dimensions of its variables; see `SmootherParams::max_update_work`).
+    factor_cost: Vec<usize>,
+    /// Per variable: the summed `factor_cost` of its factors.
+    var_cost: Vec<usize>,
+    /// The summed `factor_cost` of every factor.
+    total_cost: usize,
     /// Per factor: its linearisation at the points of its variables.
     cache: Vec<Option<Cached>>,
     /// Per factor: its chi2 at the current estimate (for a summarised factor: when it joined
@@ -350,8 +357,8 @@ struct RoundReport {
     /// A pinned point moved past the relinearisation threshold: the region wants another
     /// round, which relinearises it.
     pinned_past_threshold: bool,
-    /// Factors the round held (its work per iteration).
-    factors: usize,
+    /// The summed cost of the factors the round held (its work per iteration).
+    cost: usize,
 }
 
 impl LocalEngine {
@@ -384,15 +391,28 @@ impl LocalEngine {
         self.in_summary.resize(factors.len(), false);
         self.factor_vars.truncate(from);
         self.hub.truncate(from);
+        for &c in self.factor_cost.get(from..).unwrap_or(&[]) {
+            self.total_cost -= c;
+        }
+        self.factor_cost.truncate(from);
         for (i, f) in factors.iter().enumerate().skip(from) {
             let mut ids = Vec::with_capacity(f.keys().len());
             for &k in f.keys() {
-                let v = self.var_of(k, values)?;
+                ids.push(self.var_of(k, values)?);
+            }
+            let cost = f.dim()
+                * ids
+                    .iter()
+                    .map(|&v| self.vars[v as usize].theta.dim())
+                    .sum::<usize>();
+            self.factor_cost.push(cost);
+            self.total_cost += cost;
+            for &v in &ids {
                 let list = &mut self.vars[v as usize].factors;
                 if list.last() != Some(&(i as u32)) {
                     list.push(i as u32);
+                    self.var_cost[v as usize] += cost;
                 }
-                ids.push(v);
             }
             let point = |v: u32| {
                 matches!(
@@ -434,6 +454,7 @@ impl LocalEngine {
             hessian_diagonal: None,
         });
         self.summary.push(None);
+        self.var_cost.push(0);
         self.var_mark.push(0);
         self.var_slot.push(0);
         Ok(v)
@@ -455,14 +476,20 @@ impl LocalEngine {
         }
         self.pending.retain(|&v| (v as usize) < first_removed);
         self.vars.truncate(first_removed);
+        self.var_cost.truncate(first_removed);
         self.summary.truncate(first_removed);
         self.var_mark.truncate(first_removed);
         self.var_slot.truncate(first_removed);
-        for v in &mut self.vars {
-            while v.factors.last().is_some_and(|&i| i as usize >= n) {
+        for (v, cost) in self.vars.iter_mut().zip(&mut self.var_cost) {
+            while let Some(&i) = v.factors.last().filter(|&&i| i as usize >= n) {
+                *cost -= self.factor_cost[i as usize];
                 v.factors.pop();
             }
         }
+        for &c in self.factor_cost.get(n..).unwrap_or(&[]) {
+            self.total_cost -= c;
+        }
+        self.factor_cost.truncate(n);
         self.factor_vars.truncate(n);
         self.hub.truncate(n);
         self.in_summary.truncate(n);
@@ -653,8 +680,7 @@ impl LocalEngine {
                 self.var_mark[v as usize] = epoch;
                 region.push(v);
                 frontier.push(v);
-                *factor_allowance =
-                    factor_allowance.saturating_sub(self.vars[v as usize].factors.len());
+                *factor_allowance = factor_allowance.saturating_sub(self.var_cost[v as usize]);
             }
         }
         'rings: for _ in 0..hops {
@@ -680,7 +706,7 @@ impl LocalEngine {
                             break 'rings;
                         }
                         if self.var_mark[n as usize] != epoch {
-                            let cost = self.vars[n as usize].factors.len();
+                            let cost = self.var_cost[n as usize];
                             if cost > *factor_allowance {
                                 break 'rings;
                             }
@@ -783,8 +809,8 @@ impl LocalEngine {
             region.sort_unstable();
             // Iterations this round can afford within the budget (the first round at least
             // one, so the new variables are always solved).
-            let round_factors = self.region_factors(&region);
-            let affordable = (budget.saturating_sub(report.work) / round_factors.max(1))
+            let round_cost = self.region_cost(&region);
+            let affordable = (budget.saturating_sub(report.work) / round_cost.max(1))
                 .saturating_sub(1)
                 .min(params.max_iterations);
             if affordable == 0 && report.iterations > 0 {
@@ -822,7 +848,7 @@ impl LocalEngine {
             report.relinearized += round.relinearized;
             report.chi2_delta += round.chi2_delta;
             report.region_variables += region.len();
-            report.work += round.factors * (round.iterations + 1);
+            report.work += round.cost * (round.iterations + 1);
             let total = self.pending_decrease();
             if limited && round.exhausted {
                 // Out of budget mid-solve: the region is not at its optimum either, and what the
@@ -864,7 +890,7 @@ impl LocalEngine {
             let mut fit = 0;
             let mut spent = 0usize;
             for &v in &violators {
-                spent = spent.saturating_add(self.vars[v as usize].factors.len());
+                spent = spent.saturating_add(self.var_cost[v as usize]);
                 if spent > allowance {
                     break;
                 }
@@ -884,7 +910,7 @@ impl LocalEngine {
             );
             if region.len() * WHOLE_GRAPH_DIVISOR >= self.vars.len()
                 && self.vars.len() <= cap
-                && 3 * self.factor_vars.len() <= budget.saturating_sub(report.work)
+                && 3 * self.total_cost <= budget.saturating_sub(report.work)
             {
                 // A disturbance this wide (a loop closure) reaches the whole graph in a few more
                 // rounds; one round on everything costs less than those.
@@ -909,15 +935,16 @@ impl LocalEngine {
         }
     }
 
-    /// The number of distinct factors touching `region` (a round on it holds at most these).
-    fn region_factors(&mut self, region: &[u32]) -> usize {
+    /// The summed cost of the distinct factors touching `region` (a round on it holds at most
+    /// these).
+    fn region_cost(&mut self, region: &[u32]) -> usize {
         let epoch = self.next_epoch();
         let mut n = 0;
         for &v in region {
             for &f in &self.vars[v as usize].factors {
                 if self.factor_mark[f as usize] != epoch {
                     self.factor_mark[f as usize] = epoch;
-                    n += 1;
+                    n += self.factor_cost[f as usize];
                 }
             }
         }
@@ -1000,7 +1027,7 @@ impl LocalEngine {
         report.region_variables = region.len();
         report.converged = round.converged;
         report.exhausted = round.exhausted;
-        report.work = round.factors * (round.iterations + 1);
+        report.work = round.cost * (round.iterations + 1);
         Ok(report)
     }
 
@@ -1498,7 +1525,7 @@ impl LocalEngine {
             converged: false,
             exhausted: false,
             pinned_past_threshold: false,
-            factors: round.fidx.len(),
+            cost: round.fidx.iter().map(|&i| self.factor_cost[i]).sum(),
         };
         // Variables that lazy rounds left further than this round's threshold from their
         // linearisation point start from fresh linearisations (else a strict round, `settle`,

@@ -168,9 +168,12 @@ pub struct SmootherParams {
     /// [`Smoother::settle`] solves the whole graph. `None` (default): every update grows its
     /// region until the remainder is within `decrease_tolerance`.
     pub max_region_variables: Option<usize>,
-    /// [`Engine::Local`]: the work budget of one update, in factor-iterations (each
-    /// Gauss-Newton iteration of a round, and its closing relinearisation, costs the factors the
-    /// round holds). A region grows only while the budget leaves room for about three
+    /// [`Engine::Local`]: the work budget of one update, in Jacobian entries per iteration:
+    /// each Gauss-Newton iteration of a round, and its closing relinearisation, costs the
+    /// entries of its factors' Jacobians (residual rows times the dimensions of the factor's
+    /// variables: 27 for a range-bearing observation of a Pose3 and a Point3, 72 for a Pose3
+    /// between, 18 for a Pose2 between), so a round on 3-D poses, whose blocks cost more to
+    /// assemble and factorise, is charged more than one on 2-D poses. A region grows only while the budget leaves room for about three
     /// iterations on it, and a round stops at the iterations the budget affords; the first
     /// round always runs at least one, so the new variables are solved. What does not fit
     /// stays bookkept as pending and the update reports [`UpdateReport::deferred`]: the caller
@@ -242,12 +245,11 @@ impl SmootherParams {
     }
 }
 
-/// A work budget per update, factor-iterations ([`SmootherParams::max_update_work`], `--max-work`),
-/// as measured: on the 5,000-keyframe benchmark flight the largest update took 10–23 ms with it
-/// (three runs on a shared 2-core machine) where unbounded its first loop closure takes
-/// 120–200 ms; on the 20,000-keyframe flight it deferred 469 updates into 520 whole-graph
-/// slices (the longest 3.3 s) and raised the last lap's p99 to 41 ms, so it is not the default.
-pub const SUGGESTED_UPDATE_WORK: usize = 10_000;
+/// A work budget per update, Jacobian entries ([`SmootherParams::max_update_work`],
+/// `--max-work`): the 10,000 factor-iterations measured when work was counted in factors, in
+/// entries of the benchmark flight's factors (10 observations of 27 entries and one odometry
+/// factor of 72 per keyframe, 31 a factor on average).
+pub const SUGGESTED_UPDATE_WORK: usize = 310_000;
 
 /// The relinearisation threshold of exact updates and of [`Smoother::settle`] (tangent ∞-norm):
 /// a factor whose variables moved less keeps its linearisation within a Gauss-Newton round.
@@ -274,7 +276,7 @@ pub struct UpdateReport {
     /// variables; 0 for [`Engine::Refactor`]). A block-diagonal estimate: it can underestimate a
     /// loop-wide mode, so [`Smoother::settle`] is the way to be sure.
     pub remainder_chi2: f64,
-    /// Work spent, in factor-iterations (see [`SmootherParams::max_update_work`]; 0 for
+    /// Work spent, in Jacobian entries per iteration (see [`SmootherParams::max_update_work`]; 0 for
     /// [`Engine::Refactor`]).
     pub work: usize,
     /// The update stopped at its budget ([`SmootherParams::max_update_work`] or

@@ -527,7 +527,8 @@ fn bounded_updates_stay_small_and_settle_reaches_the_batch_optimum() {
 #[test]
 fn work_budget_bounds_each_update_and_slices_finish_the_deferred_work() {
     let seq = OnlineSequence::generate(&small_params(70)).unwrap();
-    let budget = 400;
+    // Jacobian entries: about 400 factor-iterations of this flight's factors.
+    let budget = 12_000;
     let unbounded_params = SmootherParams {
         max_update_work: None,
         ..SmootherParams::default()
