@@ -30,9 +30,9 @@
 //!   pass, not every lap. A pose's rings are never cut, so a loop closure's region follows the
 //!   loop.
 //! - Lazy relinearisation past 0.1 (iSAM2's rule), with landmark summaries (`local.rs`).
-//! - *Optional: a work budget per update* ([`SmootherParams::max_update_work`], not in the
-//!   default; [`SUGGESTED_UPDATE_WORK`] says why): a region grows and a round iterates only as
-//!   far as the budget affords. A disturbance that does not fit
+//! - *A work budget per update* ([`SmootherParams::max_update_work`],
+//!   [`DEFAULT_UPDATE_WORK`] Jacobian entries, which says how it was chosen): a region grows
+//!   and a round iterates only as far as the budget affords. A disturbance that does not fit
 //!   (the first loop closure of a flight) is left bookkept and the update reports
 //!   [`UpdateReport::deferred`]; the caller then runs [`Smoother::settle_slice`] between the
 //!   next updates while [`SettleProgress::worth_another`] says so (`solve --incremental` and
@@ -183,7 +183,8 @@ pub struct SmootherParams {
 }
 
 impl Default for SmootherParams {
-    /// The one default, for flights and for graph files alike: bounded updates that choose
+    /// The one default, for flights and for graph files alike: updates bounded by a work budget
+    /// ([`DEFAULT_UPDATE_WORK`]; what does not fit is deferred to settle slices) that choose
     /// their tolerance from what they see (1e-6 of chi2 when an update re-observes a landmark
     /// with a surprising error, 1e-3 otherwise; see the module documentation), lazy
     /// relinearisation past 0.1 (iSAM2's threshold) with landmark summaries, and rings that
@@ -200,6 +201,7 @@ impl Default for SmootherParams {
             lazy_relinearization: true,
             ring_factors: Some(20),
             ring_window: Some(20),
+            max_update_work: Some(DEFAULT_UPDATE_WORK),
             ..SmootherParams::exact()
         }
     }
@@ -245,11 +247,13 @@ impl SmootherParams {
     }
 }
 
-/// A work budget per update, Jacobian entries ([`SmootherParams::max_update_work`],
-/// `--max-work`): the 10,000 factor-iterations measured when work was counted in factors, in
-/// entries of the benchmark flight's factors (10 observations of 27 entries and one odometry
-/// factor of 72 per keyframe, 31 a factor on average).
-pub const SUGGESTED_UPDATE_WORK: usize = 310_000;
+/// The default's work budget per update, Jacobian entries ([`SmootherParams::max_update_work`],
+/// `--max-work`), as measured (`solve --incremental` on generated 3-D and 2-D pose graphs and
+/// sphere2500, `bench smoother` on the 5,000-keyframe flight; 150,000, 250,000 and 350,000
+/// tried): the smallest tried, the only one that kept every 3-D pose graph's largest update
+/// (7.8–11.6 ms) under iSAM2's (21–37 ms) while the flight's largest stayed 6.6 ms (one
+/// update deferred, six settle slices). Larger budgets let 3-D loop closures run 19–39 ms.
+pub const DEFAULT_UPDATE_WORK: usize = 150_000;
 
 /// The relinearisation threshold of exact updates and of [`Smoother::settle`] (tangent ∞-norm):
 /// a factor whose variables moved less keeps its linearisation within a Gauss-Newton round.
