@@ -6,7 +6,8 @@ use sightline::estimation::smoother::SmootherParams;
 /// A named set of smoother settings that the other flags then adjust.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Preset {
-    /// `SmootherParams::default()`: bounded updates at 1e-6 of chi2 where a landmark is
+    /// `SmootherParams::default()`: updates within a work budget of 150,000 Jacobian entries
+    /// (what does not fit goes to settle slices between updates), at 1e-6 of chi2 where a landmark is
     /// re-observed with a surprising error and 1e-3 otherwise, lazy relinearisation past 0.1,
     /// landmark summaries, rings through a much-observed landmark's newest 20 factors of the
     /// last 20 updates; a settle removes the remainder.
@@ -54,9 +55,10 @@ pub struct SmootherArgs {
     /// later updates or a settle).
     #[arg(long, value_name = "N")]
     pub max_region: Option<usize>,
-    /// Bounded updates by work: at most about N factor-iterations per update (each
-    /// Gauss-Newton iteration costs the factors of its region); what does not fit is finished
-    /// by settle slices between the next updates.
+    /// Bounded updates by work: at most about N Jacobian entries per update, summed over its
+    /// Gauss-Newton iterations (each iteration costs the Jacobian entries of its region's
+    /// factors: 27 for a landmark observation, 72 for a 3-D odometry factor); what does not
+    /// fit is finished by settle slices between the next updates.
     #[arg(long, value_name = "N")]
     pub max_work: Option<usize>,
     /// Unbounded updates (no work budget).

@@ -30,9 +30,9 @@
 //!   pass, not every lap. A pose's rings are never cut, so a loop closure's region follows the
 //!   loop.
 //! - Lazy relinearisation past 0.1 (iSAM2's rule), with landmark summaries (`local.rs`).
-//! - *Optional: a work budget per update* ([`SmootherParams::max_update_work`], not in the
-//!   default; [`SUGGESTED_UPDATE_WORK`] says why): a region grows and a round iterates only as
-//!   far as the budget affords. A disturbance that does not fit
+//! - *A work budget per update* ([`SmootherParams::max_update_work`],
+//!   [`DEFAULT_UPDATE_WORK`] Jacobian entries, which says how it was chosen): a region grows
+//!   and a round iterates only as far as the budget affords. A disturbance that does not fit
 //!   (the first loop closure of a flight) is left bookkept and the update reports
 //!   [`UpdateReport::deferred`]; the caller then runs [`Smoother::settle_slice`] between the
 //!   next updates while [`SettleProgress::worth_another`] says so (`solve --incremental` and
@@ -168,9 +168,12 @@ pub struct SmootherParams {
     /// [`Smoother::settle`] solves the whole graph. `None` (default): every update grows its
     /// region until the remainder is within `decrease_tolerance`.
     pub max_region_variables: Option<usize>,
-    /// [`Engine::Local`]: the work budget of one update, in factor-iterations (each
-    /// Gauss-Newton iteration of a round, and its closing relinearisation, costs the factors the
-    /// round holds). A region grows only while the budget leaves room for about three
+    /// [`Engine::Local`]: the work budget of one update, in Jacobian entries per iteration:
+    /// each Gauss-Newton iteration of a round, and its closing relinearisation, costs the
+    /// entries of its factors' Jacobians (residual rows times the dimensions of the factor's
+    /// variables: 27 for a range-bearing observation of a Pose3 and a Point3, 72 for a Pose3
+    /// between, 18 for a Pose2 between), so a round on 3-D poses, whose blocks cost more to
+    /// assemble and factorise, is charged more than one on 2-D poses. A region grows only while the budget leaves room for about three
     /// iterations on it, and a round stops at the iterations the budget affords; the first
     /// round always runs at least one, so the new variables are solved. What does not fit
     /// stays bookkept as pending and the update reports [`UpdateReport::deferred`]: the caller
@@ -180,7 +183,8 @@ pub struct SmootherParams {
 }
 
 impl Default for SmootherParams {
-    /// The one default, for flights and for graph files alike: bounded updates that choose
+    /// The one default, for flights and for graph files alike: updates bounded by a work budget
+    /// ([`DEFAULT_UPDATE_WORK`]; what does not fit is deferred to settle slices) that choose
     /// their tolerance from what they see (1e-6 of chi2 when an update re-observes a landmark
     /// with a surprising error, 1e-3 otherwise; see the module documentation), lazy
     /// relinearisation past 0.1 (iSAM2's threshold) with landmark summaries, and rings that
@@ -197,6 +201,7 @@ impl Default for SmootherParams {
             lazy_relinearization: true,
             ring_factors: Some(20),
             ring_window: Some(20),
+            max_update_work: Some(DEFAULT_UPDATE_WORK),
             ..SmootherParams::exact()
         }
     }
@@ -242,12 +247,13 @@ impl SmootherParams {
     }
 }
 
-/// A work budget per update, factor-iterations ([`SmootherParams::max_update_work`], `--max-work`),
-/// as measured: on the 5,000-keyframe benchmark flight the largest update took 10–23 ms with it
-/// (three runs on a shared 2-core machine) where unbounded its first loop closure takes
-/// 120–200 ms; on the 20,000-keyframe flight it deferred 469 updates into 520 whole-graph
-/// slices (the longest 3.3 s) and raised the last lap's p99 to 41 ms, so it is not the default.
-pub const SUGGESTED_UPDATE_WORK: usize = 10_000;
+/// The default's work budget per update, Jacobian entries ([`SmootherParams::max_update_work`],
+/// `--max-work`), as measured (`solve --incremental` on generated 3-D and 2-D pose graphs and
+/// sphere2500, `bench smoother` on the 5,000-keyframe flight; 150,000, 250,000 and 350,000
+/// tried): the smallest tried, the only one that kept every 3-D pose graph's largest update
+/// (7.8–11.6 ms) under iSAM2's (21–37 ms) while the flight's largest stayed 6.6 ms (one
+/// update deferred, six settle slices). Larger budgets let 3-D loop closures run 19–39 ms.
+pub const DEFAULT_UPDATE_WORK: usize = 150_000;
 
 /// The relinearisation threshold of exact updates and of [`Smoother::settle`] (tangent ∞-norm):
 /// a factor whose variables moved less keeps its linearisation within a Gauss-Newton round.
@@ -274,7 +280,7 @@ pub struct UpdateReport {
     /// variables; 0 for [`Engine::Refactor`]). A block-diagonal estimate: it can underestimate a
     /// loop-wide mode, so [`Smoother::settle`] is the way to be sure.
     pub remainder_chi2: f64,
-    /// Work spent, in factor-iterations (see [`SmootherParams::max_update_work`]; 0 for
+    /// Work spent, in Jacobian entries per iteration (see [`SmootherParams::max_update_work`]; 0 for
     /// [`Engine::Refactor`]).
     pub work: usize,
     /// The update stopped at its budget ([`SmootherParams::max_update_work`] or
