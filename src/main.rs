@@ -5,6 +5,12 @@ mod cli;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use stats_alloc::{INSTRUMENTED_SYSTEM, StatsAlloc};
+
+/// The system allocator, counting the bytes it hands out and gets back (two atomic additions
+/// per call), so that `soak` can tell live heap from resident memory the allocator keeps.
+#[global_allocator]
+static GLOBAL: &StatsAlloc<std::alloc::System> = &INSTRUMENTED_SYSTEM;
 
 /// Viewpoint-aware belief space planning for GPS-denied drones.
 #[derive(Parser, Debug)]

@@ -29,6 +29,14 @@ pub fn rss_mb() -> Option<f64> {
     status_mb("VmRSS:")
 }
 
+/// Live heap now (MB): bytes allocated and not yet freed, counted by the binary's global
+/// allocator (`crate::GLOBAL`).
+pub fn heap_mb() -> Option<f64> {
+    let s = crate::GLOBAL.stats();
+    let live = s.bytes_allocated.checked_sub(s.bytes_deallocated)?;
+    Some(live as f64 / (1024.0 * 1024.0))
+}
+
 fn status_mb(field: &str) -> Option<f64> {
     let s = std::fs::read_to_string("/proc/self/status").ok()?;
     let l = s.lines().find(|l| l.starts_with(field))?;

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use sightline::daemon::soak::{self, Rss, SoakOptions};
 
 use super::daemon::{init_logs, parse_mode};
-use super::procfs::{peak_rss_mb, rss_mb};
+use super::procfs::{heap_mb, peak_rss_mb, rss_mb};
 
 /// Arguments.
 #[derive(clap::Args, Debug)]
@@ -73,6 +73,7 @@ pub fn run(args: SoakArgs) -> anyhow::Result<ExitCode> {
     let r = soak::run(&opts, &mut |which| match which {
         Rss::Peak => peak_rss_mb(),
         Rss::Current => rss_mb(),
+        Rss::Heap => heap_mb(),
     })?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
@@ -155,8 +156,15 @@ fn print_table(args: &SoakArgs, r: &soak::SoakReport) {
     row(
         "daemon heartbeat, longest gap",
         format!(
-            "{:.2} s simulated ({} received by the SITL)",
-            r.heartbeat_gap_max_s, d.heartbeats_received
+            "{:.2} s simulated as emitted ({} sent by the session)",
+            r.heartbeat_gap_max_s, d.heartbeats_sent
+        ),
+    );
+    row(
+        "  as the SITL received it",
+        format!(
+            "{:.2} s simulated after the link ({} received)",
+            r.heartbeat_gap_received_max_s, d.heartbeats_received
         ),
     );
     row("panics", r.panics.to_string());
@@ -189,7 +197,7 @@ fn print_table(args: &SoakArgs, r: &soak::SoakReport) {
     row(
         "resident at the end",
         format!(
-            "{} MB; dropping the SITL frees {} MB, then the daemon and its map {} MB",
+            "{} MB; dropping the SITL frees {} MB, then the daemon and the link {} MB",
             mb(d.rss_end_mb),
             mb(d.freed_by_sitl_mb),
             mb(d.freed_by_daemon_mb)
@@ -201,16 +209,45 @@ fn print_table(args: &SoakArgs, r: &soak::SoakReport) {
             format!("{base:.1} -> {end:.1} MB"),
         );
     }
-    if let Some(freed) = d.freed_by_daemon_mb
-        && d.keyframes > 0
-    {
+    if let Some(g) = &r.memory_growth {
         row(
-            "the map, retained",
+            "growth after min 10, per keyframe",
             format!(
-                "{:.2} kB per keyframe (what dropping the daemon freed / keyframes)",
-                freed * 1024.0 / d.keyframes as f64
+                "{} keyframes added: RSS (peak) {:.1} MB = {:.2} kB, live heap {:.1} MB = {:.2} kB",
+                g.keyframes, g.rss_mb, g.rss_kb_per_keyframe, g.heap_mb, g.heap_kb_per_keyframe
             ),
         );
+        row(
+            "  of the heap: the map / the rest",
+            format!(
+                "{:.1} MB = {:.2} kB / {:.2} MB = {:.3} kB per keyframe",
+                g.map_mb, g.map_kb_per_keyframe, g.non_map_mb, g.non_map_kb_per_keyframe
+            ),
+        );
+        for (when, h) in [("min 10", &g.at_base), ("end", &g.at_end)] {
+            row(
+                &format!("  heap held at {when}"),
+                format!(
+                    "{:.1} MB: pipeline (map) {:.1}, SITL {:.2}, session {:.3}, rest of the \
+                     flight {:.2}, soak and statics {:.2}",
+                    h.total_mb,
+                    h.pipeline_mb,
+                    h.sitl_mb,
+                    h.session_mb,
+                    h.other_flight_mb,
+                    h.rest_mb
+                ),
+            );
+        }
+        if g.keyframes_at_base.0 != g.keyframes_at_base.1 {
+            row(
+                "  WARNING",
+                format!(
+                    "the rerun to min 10 had {} keyframes, the soak {}: not the same map",
+                    g.keyframes_at_base.1, g.keyframes_at_base.0
+                ),
+            );
+        }
     }
     println!();
     println!("{:<34} count", "frames dropped, by reason");

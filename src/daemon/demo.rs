@@ -251,6 +251,8 @@ pub struct DaemonSide {
     pub odometry_ms: Vec<f64>,
     /// The latest odometry sample seen.
     pub last_odometry: Option<crate::mav::adapter::OdometrySample>,
+    /// The session's HEARTBEATs as it emits them, before any link (virtual clock).
+    pub heartbeats_sent: HeartbeatWatch,
 }
 
 impl DaemonSide {
@@ -280,6 +282,7 @@ impl DaemonSide {
             trigger_started: None,
             odometry_ms: Vec::new(),
             last_odometry: None,
+            heartbeats_sent: HeartbeatWatch::default(),
         })
     }
 
@@ -360,6 +363,9 @@ impl DaemonSide {
                     .push(t0.elapsed().as_secs_f64() * 1e3);
                 self.trigger_started = None;
             }
+            if let DialectMessage::Standard(MavMessage::HEARTBEAT(_)) = m {
+                self.heartbeats_sent.record(now_us);
+            }
             let b = enc.encode(m).map_err(|e| DaemonError::Link {
                 endpoint: "in-process".into(),
                 message: e.to_string(),
@@ -398,7 +404,8 @@ pub struct FlightLink {
     pub to_sitl: Impairer<Vec<u8>>,
 }
 
-/// The daemon's heartbeat as the SITL receives it, on the virtual clock.
+/// Gaps in a heartbeat on the virtual clock: the daemon's as it emits it, or as the SITL
+/// receives it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct HeartbeatWatch {
     /// Heartbeats received.
@@ -410,6 +417,15 @@ pub struct HeartbeatWatch {
 }
 
 impl HeartbeatWatch {
+    /// One heartbeat at `now_us`.
+    pub fn record(&mut self, now_us: u64) {
+        if let Some(l) = self.last_us {
+            self.max_gap_us = self.max_gap_us.max(now_us.saturating_sub(l));
+        }
+        self.last_us = Some(now_us);
+        self.count += 1;
+    }
+
     /// The longest gap so far, counting the silence since the last one up to `now_us` (s).
     pub fn max_gap_s(&self, now_us: u64) -> f64 {
         let open = self.last_us.map_or(now_us, |l| now_us.saturating_sub(l));
@@ -513,12 +529,7 @@ impl Flight {
             for b in &to_sitl {
                 for f in decode_all(&mut self.sitl_dec, b) {
                     if f.header.msg_id == 0 && f.header.compid == self.daemon_compid {
-                        let h = &mut self.heartbeats;
-                        if let Some(l) = h.last_us {
-                            h.max_gap_us = h.max_gap_us.max(self.now_us.saturating_sub(l));
-                        }
-                        h.last_us = Some(self.now_us);
-                        h.count += 1;
+                        self.heartbeats.record(self.now_us);
                     }
                     self.ap.on_frame(Dest::Peer(0), &f, now_s);
                 }

@@ -21,7 +21,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::DaemonError;
-use super::demo::{Flight, SETTLE_AT_GOAL_S, demo_config};
+use super::demo::{DaemonSide, Flight, SETTLE_AT_GOAL_S, demo_config};
 use super::qgc_wpl;
 use super::session::{Autostart, MissionKind};
 use crate::estimation::smoother::SmootherParams;
@@ -44,6 +44,9 @@ pub enum Rss {
     Peak,
     /// Resident now (VmRSS).
     Current,
+    /// Live heap: bytes allocated and not yet freed, as the binary's counting global allocator
+    /// sees them (`None` where there is none, e.g. a test).
+    Heap,
 }
 
 /// How to run the soak.
@@ -170,6 +173,8 @@ pub struct SoakDetails {
     pub keyframes: u64,
     /// See `keyframes`.
     pub landmarks: u64,
+    /// Heartbeats the daemon emitted (its session, before the link).
+    pub heartbeats_sent: u64,
     /// Heartbeats of the daemon the SITL received.
     pub heartbeats_received: u64,
     /// Decisions by chosen candidate.
@@ -192,6 +197,58 @@ pub struct SoakDetails {
     pub freed_by_daemon_mb: Option<f64>,
 }
 
+/// The live heap one flight holds, part by part: what dropping each part, in this order,
+/// handed back to the allocator (MB).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct HeapHeld {
+    /// The whole process's live heap before the drops.
+    pub total_mb: f64,
+    /// The SITL (vehicle, world, mission store, its outbound queue).
+    pub sitl_mb: f64,
+    /// The daemon's pipeline: the map (keyframer, smoother, landmarks, preserved lines of
+    /// sight) and the planner with its candidate library.
+    pub pipeline_mb: f64,
+    /// The daemon's session (protocol state, counters, the queued upload).
+    pub session_mb: f64,
+    /// The rest of the flight: the link's queues, the decoders and encoders, the demo's
+    /// per-sample vectors (emptied every simulated minute).
+    pub other_flight_mb: f64,
+    /// What stays: the soak's own bookkeeping and the process's statics.
+    pub rest_mb: f64,
+}
+
+/// Memory growth from simulated minute 10 to the end, attributed by measurement. The heap is
+/// the binary's counting allocator; the parts are [`HeapHeld`] at the end and at minute 10 (the
+/// same seeded soak flown again to minute 10 and taken apart there: the soak is deterministic,
+/// and `keyframes_at_base` must agree). `non_map` = heap − pipeline growth.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct MemoryGrowth {
+    /// Keyframes added after minute 10.
+    pub keyframes: u64,
+    /// Keyframes at minute 10 in the soak and in its rerun to minute 10 (must be equal).
+    pub keyframes_at_base: (u64, u64),
+    /// Growth of the peak RSS (MB).
+    pub rss_mb: f64,
+    /// Growth of the live heap (MB).
+    pub heap_mb: f64,
+    /// Growth of the pipeline's heap (the map) (MB).
+    pub map_mb: f64,
+    /// Heap growth that is not the pipeline's (MB): should be ~0.
+    pub non_map_mb: f64,
+    /// `rss_mb` per keyframe added (kB).
+    pub rss_kb_per_keyframe: f64,
+    /// `heap_mb` per keyframe added (kB).
+    pub heap_kb_per_keyframe: f64,
+    /// `map_mb` per keyframe added (kB).
+    pub map_kb_per_keyframe: f64,
+    /// `non_map_mb` per keyframe added (kB).
+    pub non_map_kb_per_keyframe: f64,
+    /// The heap's parts at minute 10.
+    pub at_base: HeapHeld,
+    /// The heap's parts at the end.
+    pub at_end: HeapHeld,
+}
+
 /// The soak's report (`--json` prints the serialised keys only).
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct SoakReport {
@@ -209,10 +266,20 @@ pub struct SoakReport {
     /// (peak RSS at the end − at minute 10) / keyframes added since (kB); `None` (null) when
     /// the soak is shorter or memory could not be read.
     pub rss_growth_kb_per_keyframe: Option<f64>,
+    /// Live heap (MB) at the end of each simulated minute (empty where it cannot be read).
+    pub heap_mb: Vec<(u64, f64)>,
+    /// Where memory grew after minute 10, measured; `None` (null) when the soak is shorter or
+    /// the heap cannot be read.
+    pub memory_growth: Option<MemoryGrowth>,
     /// Cycles that panicked (caught; the flight was started afresh).
     pub panics: u64,
-    /// The longest gap in the daemon's heartbeat as the SITL received it (simulated s).
+    /// The longest gap in the daemon's heartbeat as the daemon emits it: its session's
+    /// outbound HEARTBEATs, timestamped on the simulated clock before the impaired link
+    /// (simulated s). What the daemon can be held to.
     pub heartbeat_gap_max_s: f64,
+    /// The longest gap in the daemon's heartbeat as the SITL received it, after the link's loss
+    /// and reordering (simulated s): at 1 Hz, k heartbeats lost in a row make a (k + 1) s gap.
+    pub heartbeat_gap_received_max_s: f64,
     /// Simulated time flown (s).
     pub simulated_s: f64,
     /// Wall time (s).
@@ -235,6 +302,8 @@ struct Totals {
     landmarks: u64,
     heartbeats: u64,
     gap_max_s: f64,
+    heartbeats_sent: u64,
+    gap_sent_max_s: f64,
 }
 
 fn snake(s: &str) -> String {
@@ -291,6 +360,9 @@ impl Totals {
         self.landmarks += m.num_landmarks() as u64;
         self.heartbeats += f.heartbeats.count;
         self.gap_max_s = self.gap_max_s.max(f.heartbeats.max_gap_s(f.now_us));
+        let sent = &f.daemon.heartbeats_sent;
+        self.heartbeats_sent += sent.count;
+        self.gap_sent_max_s = self.gap_sent_max_s.max(sent.max_gap_s(f.now_us));
     }
 }
 
@@ -320,6 +392,7 @@ struct Soak<'a> {
     withheld: Cell<u64>,
     next_minute: u64,
     rss: Vec<(u64, f64)>,
+    heap: Vec<(u64, f64)>,
     keyframes_at_minute: BTreeMap<u64, u64>,
     decisions: u64,
     chosen: BTreeMap<String, u64>,
@@ -401,6 +474,9 @@ impl<'a> Soak<'a> {
         while self.soak_us(f) >= self.next_minute * 60_000_000 {
             if let Some(mb) = rss(Rss::Peak) {
                 self.rss.push((self.next_minute, mb));
+            }
+            if let Some(mb) = rss(Rss::Heap) {
+                self.heap.push((self.next_minute, mb));
             }
             if self.next_minute == RSS_BASE_MINUTE {
                 self.details.rss_base_mb = rss(Rss::Current);
@@ -530,16 +606,22 @@ fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
     }
 }
 
-/// Runs the soak; `rss_mb` reads the process's resident memory (MB): the peak once per
-/// simulated minute, the current figure at the end.
-pub fn run(
-    opts: &SoakOptions,
-    rss_mb: &mut dyn FnMut(Rss) -> Option<f64>,
-) -> Result<SoakReport, DaemonError> {
-    opts.validate().map_err(|message| DaemonError::Config {
-        file: "sightline soak".into(),
-        message,
-    })?;
+/// A soak flown to its end, before the report is taken.
+struct Flown<'a> {
+    s: Soak<'a>,
+    flight: Flight,
+    cycles: u64,
+    panics: u64,
+    wall_s: f64,
+}
+
+/// Flies the soak of `opts` for `minutes` simulated minutes. The schedules are drawn so that a
+/// shorter soak is the start of a longer one with the same seed.
+fn fly<'a>(
+    opts: &'a SoakOptions,
+    minutes: f64,
+    mem: &mut dyn FnMut(Rss) -> Option<f64>,
+) -> Result<Flown<'a>, DaemonError> {
     let world = World::load(&opts.world)?;
     let mut cfg = demo_config(&world, None)?;
     if let Some(hz) = opts.heartbeat_hz {
@@ -554,17 +636,19 @@ pub fn run(
             message: "the demo configuration has no survey mission".into(),
         })?;
     let base_survey = qgc_wpl::load(&cfg.resolve(&survey_path))?;
-    let end_us = (opts.minutes * 60e6) as u64;
-    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x50A4);
+    let end_us = (minutes * 60e6) as u64;
+    // The dropouts have their own stream: how many are drawn depends on the length.
+    let mut dropout_rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0xD40F);
     let mut dropouts = Vec::new();
     let mut t = 0u64;
     loop {
-        t += (opts.dropout_every_s * rng.random_range(0.75..=1.25) * 1e6) as u64;
+        t += (opts.dropout_every_s * dropout_rng.random_range(0.75..=1.25) * 1e6) as u64;
         if t >= end_us {
             break;
         }
         dropouts.push((t, t + (opts.dropout_s * 1e6) as u64));
     }
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x50A4);
     let first_reset = (opts.reset_every_s * rng.random_range(0.75..=1.25) * 1e6) as u64;
     let mut s = Soak {
         opts,
@@ -580,6 +664,7 @@ pub fn run(
         withheld: Cell::new(0),
         next_minute: 1,
         rss: Vec::new(),
+        heap: Vec::new(),
         keyframes_at_minute: BTreeMap::new(),
         decisions: 0,
         chosen: BTreeMap::new(),
@@ -592,7 +677,7 @@ pub fn run(
     let mut cycles = 0u64;
     let mut panics = 0u64;
     loop {
-        let r = catch_unwind(AssertUnwindSafe(|| s.cycle(&mut flight, rss_mb)));
+        let r = catch_unwind(AssertUnwindSafe(|| s.cycle(&mut flight, mem)));
         match r {
             Ok(Ok(CycleEnd::Goal)) => cycles += 1,
             Ok(Ok(CycleEnd::TimedOut)) => {}
@@ -614,28 +699,127 @@ pub fn run(
     }
     s.drain(&mut flight);
     s.totals.absorb(&flight);
+    Ok(Flown {
+        s,
+        flight,
+        cycles,
+        panics,
+        wall_s: wall.elapsed().as_secs_f64(),
+    })
+}
+
+/// Takes `flight` apart, measuring what each part held: the live heap before and after each
+/// drop (`None` without a heap figure), and the resident memory (trimmed) at the end, after the
+/// SITL and after the daemon.
+fn dismantle(
+    flight: Flight,
+    mem: &mut dyn FnMut(Rss) -> Option<f64>,
+) -> (Option<HeapHeld>, [Option<f64>; 3]) {
+    let rss0 = mem(Rss::Current);
+    let h0 = mem(Rss::Heap);
+    let (h1, h2, h3, rss1);
+    {
+        let Flight { ap, daemon, .. } = flight;
+        drop(ap);
+        h1 = mem(Rss::Heap);
+        rss1 = mem(Rss::Current);
+        let DaemonSide {
+            session, pipeline, ..
+        } = daemon;
+        drop(pipeline);
+        h2 = mem(Rss::Heap);
+        drop(session);
+        h3 = mem(Rss::Heap);
+        // The rest of the daemon and of the flight are dropped here.
+    }
+    let h4 = mem(Rss::Heap);
+    let rss2 = mem(Rss::Current);
+    let held = (|| {
+        let (h0, h1, h2, h3, h4) = (h0?, h1?, h2?, h3?, h4?);
+        Some(HeapHeld {
+            total_mb: h0,
+            sitl_mb: h0 - h1,
+            pipeline_mb: h1 - h2,
+            session_mb: h2 - h3,
+            other_flight_mb: h3 - h4,
+            rest_mb: h4,
+        })
+    })();
+    (held, [rss0, rss1, rss2])
+}
+
+/// Runs the soak; `mem` reads the process's memory (MB): the peak RSS and the live heap once
+/// per simulated minute, the current RSS and the heap around the drops at the end. A soak
+/// longer than 10 minutes is then flown again to minute 10 and taken apart there, to measure
+/// what each part held at the base of the growth figures.
+pub fn run(
+    opts: &SoakOptions,
+    mem: &mut dyn FnMut(Rss) -> Option<f64>,
+) -> Result<SoakReport, DaemonError> {
+    opts.validate().map_err(|message| DaemonError::Config {
+        file: "sightline soak".into(),
+        message,
+    })?;
+    let Flown {
+        mut s,
+        flight,
+        cycles,
+        panics,
+        wall_s,
+    } = fly(opts, opts.minutes, mem)?;
     let simulated_s = s.soak_us(&flight) as f64 * 1e-6;
-    let wall_s = wall.elapsed().as_secs_f64();
-    let rss_end = rss_mb(Rss::Current);
-    let Flight { ap, daemon, .. } = flight;
-    drop(ap);
-    let after_sitl = rss_mb(Rss::Current);
-    drop(daemon);
-    let after_daemon = rss_mb(Rss::Current);
+    let (held_end, [rss_end, after_sitl, after_daemon]) = dismantle(flight, mem);
     let diff = |a: Option<f64>, b: Option<f64>| Some(a? - b?);
     let t = &mut s.totals;
     if s.withheld.get() > 0 {
         t.dropped
             .insert("feed_dropout_landmark".into(), s.withheld.get());
     }
-    let growth = match (
-        s.rss.iter().find(|(m, _)| *m == RSS_BASE_MINUTE),
-        s.rss.last(),
-        s.keyframes_at_minute.get(&RSS_BASE_MINUTE),
-    ) {
-        (Some((_, base)), Some((m, end)), Some(kf0)) if *m > RSS_BASE_MINUTE => {
-            let kf1 = s.keyframes_at_minute.get(m).copied().unwrap_or(t.keyframes);
-            (kf1 > *kf0).then(|| (end - base) * 1024.0 / (kf1 - kf0) as f64)
+    let base_and_end = |v: &[(u64, f64)]| -> Option<(f64, u64, f64)> {
+        let base = v.iter().find(|(m, _)| *m == RSS_BASE_MINUTE)?.1;
+        let &(m, end) = v.last()?;
+        (m > RSS_BASE_MINUTE).then_some((base, m, end))
+    };
+    let kf_at = |m: u64| s.keyframes_at_minute.get(&m).copied();
+    let added = |m: u64| {
+        kf_at(m)
+            .unwrap_or(t.keyframes)
+            .checked_sub(kf_at(RSS_BASE_MINUTE)?)
+    };
+    let growth = base_and_end(&s.rss).and_then(|(base, m, end)| {
+        let k = added(m)?;
+        (k > 0).then(|| (end - base) * 1024.0 / k as f64)
+    });
+    let memory_growth = match (base_and_end(&s.rss), base_and_end(&s.heap), held_end) {
+        (Some((r0, _, r1)), Some((h0, m, h1)), Some(at_end)) if opts.minutes > 10.0 => {
+            let kf0 = kf_at(RSS_BASE_MINUTE).unwrap_or(0);
+            let k = added(m).unwrap_or(0);
+            // The same soak to minute 10, taken apart there.
+            let probe = fly(opts, RSS_BASE_MINUTE as f64, &mut |w| match w {
+                Rss::Heap => mem(Rss::Heap),
+                _ => None,
+            })?;
+            let probe_kf = probe.s.totals.keyframes;
+            let (at_base, _) = dismantle(probe.flight, mem);
+            at_base.filter(|_| k > 0).map(|at_base| {
+                let per_kf = |mb: f64| mb * 1024.0 / k as f64;
+                let map_mb = at_end.pipeline_mb - at_base.pipeline_mb;
+                let heap_mb = h1 - h0;
+                MemoryGrowth {
+                    keyframes: k,
+                    keyframes_at_base: (kf0, probe_kf),
+                    rss_mb: r1 - r0,
+                    heap_mb,
+                    map_mb,
+                    non_map_mb: heap_mb - map_mb,
+                    rss_kb_per_keyframe: per_kf(r1 - r0),
+                    heap_kb_per_keyframe: per_kf(heap_mb),
+                    map_kb_per_keyframe: per_kf(map_mb),
+                    non_map_kb_per_keyframe: per_kf(heap_mb - map_mb),
+                    at_base,
+                    at_end,
+                }
+            })
         }
         _ => None,
     };
@@ -647,6 +831,7 @@ pub fn run(
         keyframes: t.keyframes,
         landmarks: t.landmarks,
         heartbeats_received: t.heartbeats,
+        heartbeats_sent: t.heartbeats_sent,
         feed_dropouts: s
             .dropouts
             .partition_point(|w| w.0 <= s.end_us.min((simulated_s * 1e6) as u64))
@@ -665,10 +850,32 @@ pub fn run(
         decisions: s.decisions,
         rss_mb: s.rss.clone(),
         rss_growth_kb_per_keyframe: growth,
+        heap_mb: s.heap.clone(),
+        memory_growth,
         panics,
-        heartbeat_gap_max_s: t.gap_max_s,
+        heartbeat_gap_max_s: t.gap_sent_max_s,
+        heartbeat_gap_received_max_s: t.gap_max_s,
         simulated_s,
         wall_s,
         details,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::demo::HeartbeatWatch;
+
+    #[test]
+    fn the_gap_watcher_shows_a_heartbeat_that_stops_and_one_still_stopped_at_the_end() {
+        let mut w = HeartbeatWatch::default();
+        for t in [0, 1_000_000, 2_000_000, 5_500_000, 6_500_000] {
+            w.record(t);
+        }
+        assert_eq!(w.count, 5);
+        assert!((w.max_gap_s(6_500_000) - 3.5).abs() < 1e-9);
+        // Silent since 6.5 s: at 12 s the open gap is the longest.
+        assert!((w.max_gap_s(12_000_000) - 5.5).abs() < 1e-9);
+        // Never heard: the whole time is one gap.
+        assert!((HeartbeatWatch::default().max_gap_s(2_000_000) - 2.0).abs() < 1e-9);
+    }
 }
