@@ -50,6 +50,18 @@ impl MarginalSource for OnDemand<'_> {
     }
 }
 
+/// Adds `next`, a settle that followed `total`'s, to `total`: work summed, the end state `next`'s.
+fn absorb(total: &mut UpdateReport, next: &UpdateReport) {
+    total.iterations += next.iterations;
+    total.relinearized_factors += next.relinearized_factors;
+    total.reeliminated_variables += next.reeliminated_variables;
+    total.work += next.work;
+    total.chi2_after = next.chi2_after;
+    total.remainder_chi2 = next.remainder_chi2;
+    total.variables = next.variables;
+    total.factors = next.factors;
+}
+
 /// Why a detection or a sample was not used.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -561,14 +573,7 @@ impl Mapper {
             let total = match &mut total {
                 None => total.insert(r.clone()),
                 Some(t) => {
-                    t.iterations += r.iterations;
-                    t.relinearized_factors += r.relinearized_factors;
-                    t.reeliminated_variables += r.reeliminated_variables;
-                    t.work += r.work;
-                    t.chi2_after = r.chi2_after;
-                    t.remainder_chi2 = r.remainder_chi2;
-                    t.variables = r.variables;
-                    t.factors = r.factors;
+                    absorb(t, &r);
                     t
                 }
             };
@@ -587,12 +592,7 @@ impl Mapper {
         Ok(match total {
             None => full,
             Some(mut t) => {
-                t.iterations += full.iterations;
-                t.relinearized_factors += full.relinearized_factors;
-                t.reeliminated_variables += full.reeliminated_variables;
-                t.work += full.work;
-                t.chi2_after = full.chi2_after;
-                t.remainder_chi2 = full.remainder_chi2;
+                absorb(&mut t, &full);
                 t
             }
         })
