@@ -73,17 +73,7 @@ pub fn parse(file: &str, text: &str) -> Result<Vec<MISSION_ITEM_INT_DATA>, Daemo
             .ok()
             .and_then(num_traits::FromPrimitive::from_u16)
             .ok_or_else(|| err(file, n, format!("command = {command_id} is not a MAV_CMD")))?;
-        // QGC files still use the *_INT frame numbers the dialect marks deprecated.
-        #[allow(deprecated)]
-        let global = matches!(
-            frame,
-            MavFrame::MAV_FRAME_GLOBAL
-                | MavFrame::MAV_FRAME_GLOBAL_INT
-                | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
-                | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-                | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT
-                | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
-        );
+        let global = is_global(frame);
         let (x, y) = (real(8, "x")?, real(9, "y")?);
         let (x, y) = if global {
             if x.abs() > 90.0 || y.abs() > 180.0 {
@@ -126,16 +116,7 @@ pub fn parse(file: &str, text: &str) -> Result<Vec<MISSION_ITEM_INT_DATA>, Daemo
 pub fn format(items: &[MISSION_ITEM_INT_DATA]) -> String {
     let mut out = format!("{HEADER}\n");
     for (i, it) in items.iter().enumerate() {
-        #[allow(deprecated)]
-        let global = matches!(
-            it.frame,
-            MavFrame::MAV_FRAME_GLOBAL
-                | MavFrame::MAV_FRAME_GLOBAL_INT
-                | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
-                | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-                | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT
-                | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
-        );
+        let global = is_global(it.frame);
         let (x, y) = if global {
             (
                 format!("{:.8}", f64::from(it.x) * 1e-7),
@@ -166,6 +147,21 @@ pub fn load(path: &std::path::Path) -> Result<Vec<MISSION_ITEM_INT_DATA>, Daemon
     let text =
         std::fs::read_to_string(path).map_err(|e| err(&name, 0, format!("cannot read: {e}")))?;
     parse(&name, &text)
+}
+
+/// Whether `frame` gives latitude and longitude (its x and y in degE7 as MISSION_ITEM_INT).
+// QGC files still use the *_INT frame numbers the dialect marks deprecated.
+#[allow(deprecated)]
+fn is_global(frame: MavFrame) -> bool {
+    matches!(
+        frame,
+        MavFrame::MAV_FRAME_GLOBAL
+            | MavFrame::MAV_FRAME_GLOBAL_INT
+            | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+            | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+            | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT
+            | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
+    )
 }
 
 #[cfg(test)]
