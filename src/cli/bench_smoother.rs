@@ -69,6 +69,10 @@ pub struct BenchSmootherArgs {
     /// Keyframes of the online sequence.
     #[arg(long, value_name = "N", default_value_t = 5000)]
     pub online_keyframes: usize,
+    /// Seed of the online sequence (its landmarks, lap offsets and noise) [default: the
+    /// benchmark's, 7]. Other seeds check the default on flights it was not tuned on.
+    #[arg(long, value_name = "N")]
+    pub online_seed: Option<u64>,
     /// The online smoother's options (bounded updates, lazy relinearisation, short rings).
     #[command(flatten)]
     pub smoother: SmootherArgs,
@@ -295,9 +299,11 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         if !args.json {
             eprintln!("bench smoother: online sequence ({n} keyframes) ...");
         }
+        let defaults = SyntheticParams::default();
         let params = SyntheticParams {
             keyframes: n,
-            ..SyntheticParams::default()
+            seed: args.online_seed.unwrap_or(defaults.seed),
+            ..defaults
         };
         let start = Instant::now();
         let mut clock = || start.elapsed().as_secs_f64();

@@ -286,7 +286,6 @@ pub fn run_incremental(
     let mut smoother = Smoother::new(params.clone());
     let mut step_s = Vec::with_capacity(ds.poses.len());
     let mut slice_s = Vec::new();
-    let mut settling = false;
     let mut iterations = 0;
     for (i, step) in incremental_steps(ds).iter().enumerate() {
         let new_values = step_values(ds, step, smoother.estimate());
@@ -308,16 +307,16 @@ pub fn run_incremental(
             .map_err(estimation(&format!("incremental update at {}", step.pose)))?;
         step_s.push(clock.now_s() - t);
         iterations += report.iterations;
-        // Work an update deferred past its budget is finished by settle slices between the
-        // next updates (timed apart: off the update path).
-        if report.deferred || settling {
+        // Work an update deferred past its budget, and what the bookkeeping does not see, is
+        // finished by settle slices between the next updates when the smoother says one is
+        // due (timed apart: off the update path).
+        if smoother.slice_due() {
             let t = clock.now_s();
             let progress = smoother
                 .settle_slice(1)
                 .map_err(estimation(&format!("settle slice after {}", step.pose)))?;
             slice_s.push(clock.now_s() - t);
             iterations += progress.report.iterations;
-            settling = progress.worth_another();
         }
     }
     let t = clock.now_s();

@@ -24,7 +24,7 @@ pub struct OnlineRun {
     /// Variables re-eliminated in each update (summed over its iterations).
     pub reeliminated: Vec<usize>,
     /// Wall time of each [`Smoother::settle_slice`] run between updates (one after an update
-    /// that deferred work, and one after each following update until a slice is done), seconds.
+    /// whenever [`Smoother::slice_due`] says so), seconds.
     pub slice_s: Vec<f64>,
     /// Updates that deferred work past their budget.
     pub deferred: usize,
@@ -141,9 +141,8 @@ pub fn run_online(
     let closure = params.lap_keyframes;
     let mut recovering = !checkpoints.is_empty() && seq.steps.len() > closure;
     let mut graph = Graph::new();
-    // A settle in slices is under way (an update deferred work): one slice after each update,
-    // off the update path, as a daemon would run them between messages.
-    let mut settling = false;
+    // Settle slices run when the smoother says one is due (`Smoother::slice_due`): one after
+    // an update, off the update path, as a daemon would run them between messages.
     let mut slices_at_closure = 0;
     for step in &seq.steps {
         let init = step.initial_values_from(smoother.estimate(), &seq.camera);
@@ -156,11 +155,10 @@ pub fn run_online(
         run.iterations.push(report.iterations);
         run.reeliminated.push(report.reeliminated_variables);
         run.deferred += usize::from(report.deferred);
-        if report.deferred || settling {
+        if smoother.slice_due() {
             let t0 = clock();
-            let progress = smoother.settle_slice(1)?;
+            smoother.settle_slice(1)?;
             run.slice_s.push(clock() - t0);
-            settling = progress.worth_another();
         }
         run.variables = report.variables;
         run.factors = report.factors;

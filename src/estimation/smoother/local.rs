@@ -612,6 +612,43 @@ impl LocalEngine {
         base + r_squared
     }
 
+    /// The summed work of every factor (one pass over the whole graph's Jacobians).
+    pub(crate) fn total_cost(&self) -> usize {
+        self.total_cost
+    }
+
+    /// For a region around `key` (it and its neighbours through its newest `ring` factors): the
+    /// price `region_cost` puts on a round on it, the cost of the factors such a round then
+    /// holds, and the summed cost of every factor of its variables (the old price). The round
+    /// is built and dropped, so the engine is left with changed summaries: tests only.
+    #[cfg(test)]
+    pub(crate) fn price_of_a_round_at(
+        &mut self,
+        factors: &[Box<dyn Factor>],
+        values: &Values,
+        key: Key,
+        ring: usize,
+        threshold: f64,
+    ) -> Result<(usize, usize, usize), EstimationError> {
+        let v = self.index[&key];
+        let mut region = vec![v];
+        for &f in self.vars[v as usize].factors.iter().rev().take(ring) {
+            region.extend(self.factor_vars[f as usize].iter().copied());
+        }
+        region.sort_unstable();
+        region.dedup();
+        let epoch = self.next_epoch();
+        for &r in &region {
+            self.var_mark[r as usize] = epoch;
+        }
+        let price = self.region_cost(&region, values, Some(threshold))?;
+        let all = region.iter().map(|&r| self.var_cost[r as usize]).sum();
+        let mut undo = Undo::default();
+        let round = self.round(factors, values, &region, epoch, Some(threshold), &mut undo)?;
+        let held = round.fidx.iter().map(|&i| self.factor_cost[i]).sum();
+        Ok((price, held, all))
+    }
+
     /// Factors held in summaries now.
     #[cfg(test)]
     pub(crate) fn summarized_factors(&self) -> usize {
@@ -680,7 +717,7 @@ impl LocalEngine {
                 self.var_mark[v as usize] = epoch;
                 region.push(v);
                 frontier.push(v);
-                *factor_allowance = factor_allowance.saturating_sub(self.var_cost[v as usize]);
+                *factor_allowance = factor_allowance.saturating_sub(self.join_cost(v));
             }
         }
         'rings: for _ in 0..hops {
@@ -706,7 +743,7 @@ impl LocalEngine {
                             break 'rings;
                         }
                         if self.var_mark[n as usize] != epoch {
-                            let cost = self.var_cost[n as usize];
+                            let cost = self.join_cost(n);
                             if cost > *factor_allowance {
                                 break 'rings;
                             }
@@ -801,6 +838,9 @@ impl LocalEngine {
             Some(loose) if !surprise => loose,
             _ => params.decrease_tolerance,
         };
+        let summaries = params
+            .landmark_summaries_active()
+            .then_some(params.relinearize_threshold);
         let mut report = LocalReport::default();
         let mut fresh_from = first_new;
         let mut repeats = 0;
@@ -809,7 +849,7 @@ impl LocalEngine {
             region.sort_unstable();
             // Iterations this round can afford within the budget (the first round at least
             // one, so the new variables are always solved).
-            let round_cost = self.region_cost(&region);
+            let round_cost = self.region_cost(&region, values, summaries)?;
             let affordable = (budget.saturating_sub(report.work) / round_cost.max(1))
                 .saturating_sub(1)
                 .min(params.max_iterations);
@@ -890,7 +930,7 @@ impl LocalEngine {
             let mut fit = 0;
             let mut spent = 0usize;
             for &v in &violators {
-                spent = spent.saturating_add(self.var_cost[v as usize]);
+                spent = spent.saturating_add(self.join_cost(v));
                 if spent > allowance {
                     break;
                 }
@@ -935,20 +975,57 @@ impl LocalEngine {
         }
     }
 
-    /// The summed cost of the distinct factors touching `region` (a round on it holds at most
-    /// these).
-    fn region_cost(&mut self, region: &[u32]) -> usize {
+    /// The summed cost of the factors a round on `region` holds: the distinct factors touching
+    /// it, less those a pinned point's summary stands in for (with `summaries`, the round's
+    /// relinearisation threshold; see [`Self::round`]). Counting a landmark's summarised
+    /// observations, every pass of every lap, would price a revisit's round at the whole
+    /// history of the landmarks it sees: at 9,000 keyframes of the online flight that made
+    /// routine updates afford one iteration and defer.
+    fn region_cost(
+        &mut self,
+        region: &[u32],
+        values: &Values,
+        summaries: Option<f64>,
+    ) -> Result<usize, EstimationError> {
         let epoch = self.next_epoch();
         let mut n = 0;
         for &v in region {
+            let pinned = match summaries {
+                Some(threshold) if self.summary[v as usize].is_some() => {
+                    self.offset_of(v, values)?.amax() <= threshold
+                }
+                _ => false,
+            };
             for &f in &self.vars[v as usize].factors {
+                if pinned && self.in_summary[f as usize] {
+                    continue;
+                }
                 if self.factor_mark[f as usize] != epoch {
                     self.factor_mark[f as usize] = epoch;
                     n += self.factor_cost[f as usize];
                 }
             }
         }
-        n
+        Ok(n)
+    }
+
+    /// The cost variable `v` adds to a round it joins: its factors' cost, less those its own
+    /// summary holds (an upper bound that does not double-count a landmark's history).
+    fn join_cost(&self, v: u32) -> usize {
+        if self.summary[v as usize].is_none() {
+            return self.var_cost[v as usize];
+        }
+        self.vars[v as usize]
+            .factors
+            .iter()
+            .filter(|&&f| !(self.in_summary[f as usize] && self.hub_is(f, v)))
+            .map(|&f| self.factor_cost[f as usize])
+            .sum()
+    }
+
+    /// Whether factor `f`'s summary hub is variable `v`.
+    fn hub_is(&self, f: u32, v: u32) -> bool {
+        self.hub[f as usize].is_some_and(|(h, _)| h == v)
     }
 
     /// Whether factors `from..to` reach a point variable (a landmark) that is not among

@@ -34,10 +34,15 @@
 //!   [`DEFAULT_UPDATE_WORK`] Jacobian entries, which says how it was chosen): a region grows
 //!   and a round iterates only as far as the budget affords. A disturbance that does not fit
 //!   (the first loop closure of a flight) is left bookkept and the update reports
-//!   [`UpdateReport::deferred`]; the caller then runs [`Smoother::settle_slice`] between the
-//!   next updates while [`SettleProgress::worth_another`] says so (`solve --incremental` and
-//!   `bench smoother` do, and time the slices apart from the updates). A slice is one
-//!   whole-graph iteration, so it is not bounded by the update budget.
+//!   [`UpdateReport::deferred`]. A round is priced at the factors it holds: a landmark's
+//!   summarised history costs a revisit nothing.
+//! - *Settle slices when due.* [`Smoother::slice_due`] tells an online caller when to run one
+//!   [`Smoother::settle_slice`] between updates: after an update deferred work, while the last
+//!   slice bought more than routine updates leave, and periodically, once the updates since the
+//!   last slice have spent [`SLICE_WORK_RATIO`] times a slice's work (the bookkept remainder
+//!   is block-diagonal and misses loop-wide drift; only a whole-graph step sees it).
+//!   `solve --incremental` and `bench smoother` run them and time them apart from the updates.
+//!   A slice is one whole-graph iteration, so it is not bounded by the update budget.
 //!
 //! [`SmootherParams::exact`] is the other end: the estimate is the batch optimum after every
 //! update, at a cost that grows with every loop. [`SmootherParams::online_flight`] is the
@@ -320,6 +325,16 @@ impl SettleProgress {
     }
 }
 
+/// A periodic settle slice ([`Smoother::slice_due`]) is due once the updates since the last
+/// slice have spent this many times the work of one whole-graph iteration (two passes over
+/// every factor's Jacobian: its linearisation and its share of the factorisation), so slices
+/// take about as much work as the updates and the period grows with the graph. Periodic
+/// because the bookkept remainder is block-diagonal: a loop-wide mode (the drift a long loop
+/// closes through many landmark re-observations, none surprising on its own) can hold 20–40×
+/// what it says, and only a whole-graph step sees it. Seeds 1 and 7 of the online flight at
+/// 1,100 and 20,000 keyframes left the estimate 0.2–3 % above the optimum without them.
+pub const SLICE_WORK_RATIO: usize = 2;
+
 /// Position of each variable in the stacked tangent vector.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Layout {
@@ -358,6 +373,10 @@ pub struct Smoother {
     chi2: f64,
     engine: refactor::RefactorEngine,
     local: local::LocalEngine,
+    /// Work the updates spent since the last settle slice (for [`Smoother::slice_due`]).
+    work_since_slice: usize,
+    /// An update deferred work, or the last slice was worth another.
+    slice_wanted: bool,
 }
 
 impl Smoother {
@@ -370,7 +389,23 @@ impl Smoother {
             chi2: 0.0,
             engine: refactor::RefactorEngine::default(),
             local: local::LocalEngine::default(),
+            work_since_slice: 0,
+            slice_wanted: false,
         }
+    }
+
+    /// Whether an online caller should run one [`Smoother::settle_slice`]`(1)` before the next
+    /// update (off the update path: between messages, or timed apart): an update deferred
+    /// work past its budget, the last slice still lowered chi2 by more than
+    /// [`SLICE_CONTINUE_DECREASE`] of it, or the updates since the last slice have spent
+    /// [`SLICE_WORK_RATIO`] times the work of a slice. Bookkeeping of the smoother's own
+    /// work: it reads no clock. Always `false` for [`Engine::Refactor`], whose updates end
+    /// at the optimum.
+    pub fn slice_due(&self) -> bool {
+        if self.params.engine != Engine::Local || self.factors.is_empty() {
+            return false;
+        }
+        self.slice_wanted || self.work_since_slice >= SLICE_WORK_RATIO * 2 * self.local.total_cost()
     }
 
     /// The parameters.
@@ -419,6 +454,8 @@ impl Smoother {
         match result {
             Ok(report) => {
                 self.chi2 = report.chi2_after;
+                self.work_since_slice = self.work_since_slice.saturating_add(report.work);
+                self.slice_wanted |= report.deferred;
                 Ok(report)
             }
             Err(e) => {
@@ -569,11 +606,22 @@ impl Smoother {
             }
         };
         self.chi2 = report.chi2_after;
-        Ok(SettleProgress {
+        let progress = SettleProgress {
             done,
             slices: 1,
             report,
-        })
+        };
+        self.work_since_slice = 0;
+        // Another slice right away only while one buys more than what routine updates leave
+        // between two slices (their tolerance): less than that, the periodic slice keeps up.
+        let r = &progress.report;
+        let keep_up = self
+            .params
+            .routine_decrease_tolerance
+            .unwrap_or(self.params.decrease_tolerance)
+            .max(SLICE_CONTINUE_DECREASE);
+        self.slice_wanted = !done && r.chi2_before - r.chi2_after > keep_up * r.chi2_after;
+        Ok(progress)
     }
 
     /// The report of a local-engine run that started at `chi2_before`.

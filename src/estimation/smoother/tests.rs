@@ -541,7 +541,6 @@ fn work_budget_bounds_each_update_and_slices_finish_the_deferred_work() {
     let mut all: Vec<Box<dyn Factor>> = Vec::new();
     let mut start = Values::new();
     let (mut deferred, mut unbounded_over, mut slices) = (0, 0, 0);
-    let mut settling = false;
     for step in &seq.steps {
         let init = step.initial_values_from(s.estimate(), &seq.camera);
         for (k, v) in init.iter() {
@@ -560,8 +559,15 @@ fn work_budget_bounds_each_update_and_slices_finish_the_deferred_work() {
         );
         unbounded_over += usize::from(free.work > budget);
         deferred += usize::from(report.deferred);
-        if report.deferred || settling {
-            settling = s.settle_slice(1).unwrap().worth_another();
+        if report.deferred {
+            assert!(
+                s.slice_due(),
+                "step {}: deferred, yet no slice due",
+                step.index
+            );
+        }
+        if s.slice_due() {
+            s.settle_slice(1).unwrap();
             slices += 1;
         }
         let exact = total_chi2(&all, s.estimate()).unwrap();
@@ -843,4 +849,113 @@ fn settle_until_stops_when_the_caller_says() {
     let (mut once, _, _) = feed(bounded, &seq);
     once.settle().unwrap();
     assert!((s.chi2() - once.chi2()).abs() <= 1e-9 * once.chi2());
+}
+
+/// The relative chi2 gap from `values` to the batch optimum of `graph` (a Gauss-Newton solve
+/// started there).
+fn gap_to_batch(graph: &crate::estimation::factor::Graph, values: &Values) -> f64 {
+    use crate::estimation::solver::{Method, SolverParams, solve};
+    let batch = SolverParams {
+        relative_error_tol: 1e-14,
+        absolute_error_tol: 1e-12,
+        ..SolverParams::with_method(Method::GaussNewton)
+    };
+    let (_, r) = solve(graph, values, &batch).unwrap();
+    (r.chi2_initial - r.chi2_final) / r.chi2_final
+}
+
+/// The bookkept remainder is block-diagonal and misses the drift a long loop closes through
+/// many landmark re-observations (none surprising alone): without settle slices the default
+/// drifts 0.4–1.7 % above the optimum on these flights (laps of 200 keyframes, seeds other
+/// than the benchmark's among them). Running a slice whenever `slice_due` says so keeps it
+/// within a small fraction of that, and the slices come periodically, not after every update.
+#[test]
+fn slices_when_due_catch_what_the_bookkeeping_misses() {
+    use crate::estimation::factor::Graph;
+    for seed in [1u64, 2, 7] {
+        let seq = OnlineSequence::generate(&SyntheticParams {
+            seed,
+            keyframes: 420,
+            lap_keyframes: 200,
+            ..SyntheticParams::default()
+        })
+        .unwrap();
+        let mut gaps = Vec::new();
+        for with_slices in [false, true] {
+            let mut s = Smoother::new(SmootherParams::default());
+            let mut graph = Graph::new();
+            let mut slices = 0;
+            for step in &seq.steps {
+                let init = step.initial_values_from(s.estimate(), &seq.camera);
+                let report = s.update(step.factors(), init).unwrap();
+                for f in step.factors() {
+                    graph.add_boxed(f);
+                }
+                if report.deferred {
+                    assert!(s.slice_due(), "seed {seed}: deferred work, no slice due");
+                }
+                if with_slices && s.slice_due() {
+                    s.settle_slice(1).unwrap();
+                    slices += 1;
+                }
+            }
+            if with_slices {
+                assert!(
+                    slices > 5 && slices * 3 < seq.steps.len(),
+                    "seed {seed}: {slices} slices over {} updates",
+                    seq.steps.len()
+                );
+            }
+            gaps.push(gap_to_batch(&graph, s.estimate()));
+        }
+        let (without, with) = (gaps[0], gaps[1]);
+        assert!(
+            without > 2e-3,
+            "seed {seed}: the flight should drift without slices ({without:e})"
+        );
+        assert!(
+            with < 0.1 * without && with < 1e-3,
+            "seed {seed}: {with:e} above the optimum with slices, {without:e} without"
+        );
+    }
+}
+
+/// A round is priced at the factors it holds: a landmark's summary stands in for its
+/// observations from earlier laps, so they cost a revisit nothing. Pricing them (every pass of
+/// every lap) made routine revisits afford a single iteration and defer, lap after lap more
+/// of them (from 8,300 keyframes on at the benchmark's budget).
+#[test]
+fn a_round_is_priced_at_the_factors_it_holds_not_at_a_landmarks_history() {
+    let seq = OnlineSequence::generate(&small_params(300)).unwrap();
+    let params = SmootherParams::default();
+    let mut s = run_with(params.clone(), &seq, seq.steps.len());
+    assert!(s.local.summarized_factors() > 0);
+    let Smoother {
+        local,
+        factors,
+        values,
+        ..
+    } = &mut s;
+    // The landmark most observed, which holds a summary of its earlier laps.
+    let mut count: BTreeMap<Key, usize> = BTreeMap::new();
+    for f in factors.iter() {
+        if let [_, l] = f.keys()
+            && l.kind == crate::estimation::key::KeyKind::Landmark
+        {
+            *count.entry(*l).or_default() += 1;
+        }
+    }
+    let (&landmark, &n) = count
+        .iter()
+        .max_by_key(|(k, n)| (**n, std::cmp::Reverse(**k)))
+        .unwrap();
+    assert!(n >= 16, "{n} observations");
+    let (price, held, all) = local
+        .price_of_a_round_at(factors, values, landmark, 5, params.relinearize_threshold)
+        .unwrap();
+    assert_eq!(price, held, "priced {price}, the round holds {held}");
+    assert!(
+        2 * held < all,
+        "the summary should hold most of it: the round holds {held} of {all}"
+    );
 }
