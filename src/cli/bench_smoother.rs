@@ -44,7 +44,7 @@ parking-garage.g2o) from $SIGHTLINE_DATA, ../shared/data next to the repository,
 range-azimuth-elevation observations each, a lap every 1,000 keyframes) fed through \
 Smoother::update: median and p99 update time over the 200 updates ending at keyframe 1,000 and \
 5,000 (and at the end of every lap), with the online chi2 against a batch Gauss-Newton solve of \
-the same graph at 1,000 keyframes and at the end (chi2_gap_rel = (online - batch) / batch), \
+the same graph at the end of every lap and at the end (chi2_gap_rel = (online - batch) / batch), \
 and recovery_updates: from the first loop closure (keyframe 1,000), the updates until the \
 estimate is within 1e-4 of the batch optimum of the graph so far (a batch solve after each, \
 untimed; absent if not within 100). \
@@ -101,6 +101,9 @@ struct WindowRow {
     median_ms: f64,
     p99_ms: f64,
     max_ms: f64,
+    /// (online − batch) / batch chi2 after the window's last update (the batch solve of the
+    /// graph so far, untimed).
+    chi2_gap_rel: f64,
 }
 
 #[derive(serde::Serialize)]
@@ -133,8 +136,8 @@ struct OnlineRow {
     max_update_work: Option<usize>,
     /// Updates that stopped at their budget and left work to settle slices.
     deferred_updates: usize,
-    /// `Smoother::settle_slice(1)` calls run between updates (one after each deferring update
-    /// and after each following one until a slice is done), and the longest, ms.
+    /// `Smoother::settle_slice(1)` calls run between updates (one after an update whenever
+    /// `Smoother::slice_due` says so), and the longest, ms.
     settle_slices: usize,
     max_slice_ms: f64,
     /// Set when relinearisation was lazy, with this threshold.
@@ -308,17 +311,25 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         let start = Instant::now();
         let mut clock = || start.elapsed().as_secs_f64();
         let smoother = args.smoother.params(Preset::Default)?;
-        let run = run_online(&params, smoother.clone(), &[1000, n], &mut clock)
-            .context("online sequence")?;
+        // The gap to the batch optimum is checked at the end of every lap (and at the end).
+        let mut ends: Vec<usize> = (1000..=n).step_by(1000).collect();
+        if ends.last() != Some(&n) {
+            ends.push(n);
+        }
+        let run =
+            run_online(&params, smoother.clone(), &ends, &mut clock).context("online sequence")?;
         let total_s = start.elapsed().as_secs_f64();
         let w1000 = run
             .window(1000)
             .context("the online run is shorter than 1,000 keyframes")?;
         let w5000 = run.window(5000);
-        let mut ends: Vec<usize> = (1000..=n).step_by(1000).collect();
-        if ends.last() != Some(&n) {
-            ends.push(n);
-        }
+        let gap = |k: usize| {
+            run.checkpoints
+                .iter()
+                .find(|c| c.keyframes == k)
+                .map(|c| c.gap_rel())
+                .unwrap_or(f64::NAN)
+        };
         let windows = ends
             .iter()
             .filter_map(|&k| run.window(k))
@@ -327,15 +338,9 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
                 median_ms: w.median_ms,
                 p99_ms: w.p99_ms,
                 max_ms: w.max_ms,
+                chi2_gap_rel: gap(w.keyframes),
             })
             .collect();
-        let gap = |k: usize| {
-            run.checkpoints
-                .iter()
-                .find(|c| c.keyframes == k)
-                .map(|c| c.gap_rel())
-                .unwrap_or(f64::NAN)
-        };
         Some(OnlineRow {
             median_ms_1000: w1000.median_ms,
             p99_ms_1000: w1000.p99_ms,
@@ -494,14 +499,14 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
         )?;
         writeln!(
             out,
-            "  {:>9} {:>12} {:>10} {:>10}",
-            "keyframes", "median (ms)", "p99 (ms)", "max (ms)"
+            "  {:>9} {:>12} {:>10} {:>10} {:>14}",
+            "keyframes", "median (ms)", "p99 (ms)", "max (ms)", "chi2 gap (rel)"
         )?;
         for w in &o.windows {
             writeln!(
                 out,
-                "  {:>9} {:>12.2} {:>10.2} {:>10.2}",
-                w.keyframes, w.median_ms, w.p99_ms, w.max_ms
+                "  {:>9} {:>12.2} {:>10.2} {:>10.2} {:>14.1e}",
+                w.keyframes, w.median_ms, w.p99_ms, w.max_ms, w.chi2_gap_rel
             )?;
         }
         writeln!(
