@@ -137,6 +137,10 @@ pub struct KeyframeUpdate {
     pub new_landmarks: usize,
     /// The smoother's report.
     pub report: UpdateReport,
+    /// The settle slice run right after the update, when the smoother said one was due
+    /// ([`Smoother::slice_due`]: deferred work, or periodically by work, so the estimate does
+    /// not drift from the optimum between plans by what the bookkept remainder misses).
+    pub slice: Option<UpdateReport>,
 }
 
 /// The map.
@@ -328,6 +332,7 @@ impl Mapper {
                     observations: n,
                     new_landmarks,
                     report,
+                    slice: self.slice_if_due(),
                 }))
             }
             Err(_) => {
@@ -503,6 +508,7 @@ impl Mapper {
                     observations,
                     new_landmarks,
                     report,
+                    slice: self.slice_if_due(),
                 })
             }
             Err(_) if observations > 0 => {
@@ -519,6 +525,7 @@ impl Mapper {
                     observations: 0,
                     new_landmarks: 0,
                     report,
+                    slice: self.slice_if_due(),
                 })
             }
             Err(e) => {
@@ -551,6 +558,17 @@ impl Mapper {
                 )?)]
             }
         })
+    }
+
+    /// One settle slice if the smoother says one is due. In the pipeline, right after the
+    /// update (not when the input queue is idle): deterministic, so a replay of the same inputs
+    /// slices at the same keyframes. A slice that fails leaves the smoother as it was, and the
+    /// next due slice tries again.
+    fn slice_if_due(&mut self) -> Option<UpdateReport> {
+        if !self.smoother.slice_due() {
+            return None;
+        }
+        self.smoother.settle_slice(1).ok().map(|p| p.report)
     }
 
     /// The full settle: the batch optimum to the smoother's tolerance.

@@ -328,7 +328,7 @@ impl SettleProgress {
 /// A periodic settle slice ([`Smoother::slice_due`]) is due once the updates since the last
 /// slice have spent this many times the work of one whole-graph iteration (two passes over
 /// every factor's Jacobian: its linearisation and its share of the factorisation), so slices
-/// take about as much work as the updates and the period grows with the graph. Periodic
+/// take at most about half the updates' work and the period grows with the graph. Periodic
 /// because the bookkept remainder is block-diagonal: a loop-wide mode (the drift a long loop
 /// closes through many landmark re-observations, none surprising on its own) can hold 20–40×
 /// what it says, and only a whole-graph step sees it. Seeds 1 and 7 of the online flight at
