@@ -163,6 +163,8 @@ struct OnlineRow {
     recovery_gaps_rel: Vec<f64>,
     /// One `Smoother::settle` after the last update: its time and where it ends.
     settle_ms: f64,
+    /// Iterations of that settle (whole-graph factorisations, each).
+    settle_iterations: usize,
     chi2_gap_rel_settled: f64,
     total_s: f64,
     keyframes: usize,
@@ -378,6 +380,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             recovery_gap_rel_last: run.recovery_gaps.last().copied().unwrap_or(f64::NAN),
             recovery_gaps_rel: run.recovery_gaps.clone(),
             settle_ms: run.settle.map_or(f64::NAN, |(s, _)| s * 1e3),
+            settle_iterations: run.settle_iterations,
             chi2_gap_rel_settled: match (run.settle, run.checkpoints.last()) {
                 (Some((_, chi2)), Some(c)) if c.keyframes == n => {
                     (chi2 - c.chi2_batch) / c.chi2_batch
@@ -536,8 +539,8 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
         )?;
         writeln!(
             out,
-            "  then one settle (whole graph): {:.1} ms, ending {:.1e} relative above the batch optimum",
-            o.settle_ms, o.chi2_gap_rel_settled
+            "  then one settle (whole graph): {:.1} ms in {} iterations, ending {:.1e} relative above the batch optimum",
+            o.settle_ms, o.settle_iterations, o.chi2_gap_rel_settled
         )?;
     }
     if let Some(m) = r.online.as_ref().and_then(|o| o.peak_rss_mb) {

@@ -38,6 +38,8 @@ pub struct OnlineRun {
     /// After the last update (when checkpoints were asked for): one [`Smoother::settle`], its
     /// time (seconds, the injected clock) and the chi2 of the estimate it ends at.
     pub settle: Option<(f64, f64)>,
+    /// The Gauss-Newton (and, if it stalled, Levenberg-Marquardt) iterations of that settle.
+    pub settle_iterations: usize,
     /// From the first update that revisits the start of the loop (keyframe `lap_keyframes`,
     /// where the first loop closes), the updates it took until the estimate was within
     /// [`RECOVERY_GAP`] of the batch optimum of the graph so far (1 if the closing update
@@ -134,6 +136,7 @@ pub fn run_online(
         factors: 0,
         checkpoints: Vec::new(),
         settle: None,
+        settle_iterations: 0,
         recovery_updates: None,
         recovery_slices: 0,
         recovery_gaps: Vec::new(),
@@ -202,8 +205,9 @@ pub fn run_online(
     }
     if !checkpoints.is_empty() {
         let t0 = clock();
-        smoother.settle()?;
+        let report = smoother.settle()?;
         let t1 = clock();
+        run.settle_iterations = report.iterations;
         run.settle = Some((t1 - t0, graph.chi2(smoother.estimate())?));
     }
     Ok(run)
