@@ -9,10 +9,11 @@ use std::time::Instant;
 
 use anyhow::Context;
 
+use sightline::estimation::smoother::SmootherParams;
 use sightline::estimation::smoother::bench::run_online;
 use sightline::estimation::synthetic::SyntheticParams;
 use sightline::io::Dataset;
-use sightline::io::pipeline::{InitMode, SolveOptions, percentile, solve_dataset};
+use sightline::io::pipeline::{InitMode, SolveOptions, percentile, run_incremental, solve_dataset};
 
 use super::smoother_args::{Preset, SmootherArgs};
 use super::solve::WallClock;
@@ -38,7 +39,10 @@ victoria_park.txt) with the gauge prior sigma 0.01 on the first pose, the median
 runs of the solve time, the time per iteration and the final-pose marginal time, the peak RSS \
 while it ran (what was resident before included), and chi2_final; 'GTSAM ref' is the LM time of \
 GTSAM's reference run in tests/data/reference (another machine; benches/gtsam_compare.py times \
-GTSAM on this one). Datasets come from tests/data; the large ones (w10000.graph, \
+GTSAM on this one); then the file fed pose by pose through Smoother::update with the smoother's \
+options, as solve --incremental does: incremental_p99_ms and incremental_max_ms (the worst \
+update; settle slices timed apart, the longest as incremental_max_slice_ms) and the closing \
+settle. Datasets come from tests/data; the large ones (w10000.graph, \
 parking-garage.g2o) from $SIGHTLINE_DATA, ../shared/data next to the repository, or \
 /work/shared/data, and are reported as skipped when absent. Then the seeded synthetic online sequence (5,000 UAV keyframes, ~10 \
 range-azimuth-elevation observations each, a lap every 1,000 keyframes) fed through \
@@ -86,13 +90,20 @@ struct DatasetRow {
     chi2_final: f64,
     iterations: usize,
     init: &'static str,
-    /// Peak RSS while this dataset ran (loaded, solved, marginal), what was resident before
-    /// included.
+    /// Peak RSS while this dataset ran (loaded, solved, marginal, fed incrementally), what was
+    /// resident before included.
     peak_rss_mb: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     gtsam_lm_time_s: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     gtsam_chi2_final: Option<f64>,
+    /// The same file fed pose by pose through `Smoother::update` with the smoother's options
+    /// (`solve --incremental --prior-sigma 0.01`): p99 and largest update, ms (settle slices
+    /// timed apart), the longest slice and the closing settle, ms.
+    incremental_p99_ms: f64,
+    incremental_max_ms: f64,
+    incremental_max_slice_ms: f64,
+    incremental_settle_ms: f64,
 }
 
 #[derive(serde::Serialize)]
@@ -236,7 +247,12 @@ fn gtsam_reference(dir: &Path, file: &str) -> (Option<f64>, Option<f64>) {
     )
 }
 
-fn bench_dataset(path: &Path, repeats: usize, reference_dir: &Path) -> anyhow::Result<DatasetRow> {
+fn bench_dataset(
+    path: &Path,
+    repeats: usize,
+    reference_dir: &Path,
+    smoother: &SmootherParams,
+) -> anyhow::Result<DatasetRow> {
     let ds = Dataset::load(path)?;
     let last = ds.last_pose().context("the file has no pose")?;
     let options = SolveOptions {
@@ -262,7 +278,14 @@ fn bench_dataset(path: &Path, repeats: usize, reference_dir: &Path) -> anyhow::R
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_default();
     let (gtsam_time, gtsam_chi2) = gtsam_reference(reference_dir, &name);
+    let incremental =
+        run_incremental(&ds, Some(0.01), smoother, &WallClock::new()).context("incremental run")?;
+    let step_ms: Vec<f64> = incremental.step_s.iter().map(|s| s * 1e3).collect();
     Ok(DatasetRow {
+        incremental_p99_ms: percentile(&step_ms, 0.99),
+        incremental_max_ms: step_ms.iter().copied().fold(0.0, f64::max),
+        incremental_max_slice_ms: incremental.slice_s.iter().copied().fold(0.0, f64::max) * 1e3,
+        incremental_settle_ms: incremental.settle_s * 1e3,
         solve_s: solve,
         per_iteration_s: solve / outcome.iterations.max(1) as f64,
         marginal_s: percentile(&marginal_s, 0.5),
@@ -394,6 +417,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         })
     };
     let mut datasets = BTreeMap::new();
+    let dataset_smoother = args.smoother.params(Preset::Default)?;
     for path in files {
         let name = path
             .file_name()
@@ -410,7 +434,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             eprintln!("bench smoother: {name} ...");
         }
         reset_peak_rss();
-        let mut row = bench_dataset(&path, args.repeats, &shipped)
+        let mut row = bench_dataset(&path, args.repeats, &shipped, &dataset_smoother)
             .with_context(|| format!("{}", path.display()))?;
         row.peak_rss_mb = peak_rss_mb();
         datasets.insert(name, row);
@@ -435,7 +459,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
 fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
     writeln!(
         out,
-        "{:<36} {:>6} {:>5} {:>10} {:>12} {:>11} {:>9} {:>16} {:>13} {:>8}",
+        "{:<36} {:>6} {:>5} {:>10} {:>12} {:>11} {:>9} {:>16} {:>13} {:>8} {:>22}",
         "dataset",
         "init",
         "iters",
@@ -445,7 +469,8 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
         "peak (MB)",
         "chi2_final",
         "GTSAM ref (s)",
-        "ratio"
+        "ratio",
+        "incremental p99 / max"
     )?;
     for (name, d) in &r.datasets {
         let (gtsam, ratio) = match d.gtsam_lm_time_s {
@@ -454,7 +479,7 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
         };
         writeln!(
             out,
-            "{:<36} {:>6} {:>5} {:>10.4} {:>12.5} {:>11.5} {:>9} {:>16.9e} {:>13} {:>8}",
+            "{:<36} {:>6} {:>5} {:>10.4} {:>12.5} {:>11.5} {:>9} {:>16.9e} {:>13} {:>8} {:>10.2} / {:>6.2} ms",
             name,
             d.init,
             d.iterations,
@@ -464,7 +489,9 @@ fn print_table(out: &mut impl Write, r: &Report) -> std::io::Result<()> {
             d.peak_rss_mb.map_or("-".into(), |m| format!("{m:.0}")),
             d.chi2_final,
             gtsam,
-            ratio
+            ratio,
+            d.incremental_p99_ms,
+            d.incremental_max_ms
         )?;
     }
     for s in &r.skipped {

@@ -7,7 +7,8 @@ use sightline::estimation::smoother::SmootherParams;
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Preset {
     /// `SmootherParams::default()`: updates within a work budget of 150,000 Jacobian entries
-    /// (what does not fit goes to settle slices between updates), at 1e-6 of chi2 where a landmark is
+    /// (what does not fit, and periodically the whole graph, goes to settle slices between
+    /// updates), at 1e-6 of chi2 where a landmark is
     /// re-observed with a surprising error and 1e-3 otherwise, lazy relinearisation past 0.1,
     /// landmark summaries, rings through a much-observed landmark's newest 20 factors of the
     /// last 20 updates; a settle removes the remainder.

@@ -424,7 +424,7 @@ impl Summary {
         {
             writeln!(
                 out,
-                "  settle slices between updates (deferred work): {n}, the longest {max:.3} ms"
+                "  settle slices between updates (when due): {n}, the longest {max:.3} ms"
             )?;
         }
         if let Some(settle) = self.settle_ms {

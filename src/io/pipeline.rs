@@ -341,8 +341,8 @@ pub struct IncrementalRun {
     pub values: Values,
     /// Time of each update, seconds.
     pub step_s: Vec<f64>,
-    /// Time of each settle slice run between updates (after an update that deferred work),
-    /// seconds.
+    /// Time of each settle slice run between updates (whenever [`Smoother::slice_due`] said
+    /// one was due), seconds.
     pub slice_s: Vec<f64>,
     /// Time of the closing [`Smoother::settle`], seconds.
     pub settle_s: f64,

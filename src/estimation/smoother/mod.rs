@@ -308,11 +308,11 @@ pub struct SettleProgress {
     pub report: UpdateReport,
 }
 
-/// Settle slices run between updates (after an update that [deferred](UpdateReport::deferred)
-/// work) go on while each lowers chi2 by more than this fraction of it: new updates keep adding
-/// routine remainders of their own, so [`SettleProgress::done`], the optimum to
-/// [`SETTLE_TOLERANCE`], may not come while the flight goes on, and past this the deferred work
-/// is done (Gauss-Newton's next step buys far less than its last).
+/// A slice run between updates is followed right away by another ([`Smoother::slice_due`])
+/// while it lowers chi2 by more than this fraction of it, or by more than the routine updates'
+/// tolerance if that is larger: new updates keep adding routine remainders of their own, so
+/// [`SettleProgress::done`], the optimum to [`SETTLE_TOLERANCE`], may not come while the flight
+/// goes on, and past this a slice finds no more than they left.
 pub const SLICE_CONTINUE_DECREASE: f64 = 1e-5;
 
 impl SettleProgress {

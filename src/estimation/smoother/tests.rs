@@ -522,8 +522,9 @@ fn bounded_updates_stay_small_and_settle_reaches_the_batch_optimum() {
 }
 
 /// A work budget bounds each update's work (beyond the one iteration the first round always
-/// gets), the update says when it deferred work, and settle slices run after deferring updates
-/// (as an online caller runs them) with a closing settle end at the batch optimum.
+/// gets), the update says when it deferred work, and settle slices run when due (after every
+/// deferring update among others, as an online caller runs them) with a closing settle end at
+/// the batch optimum.
 #[test]
 fn work_budget_bounds_each_update_and_slices_finish_the_deferred_work() {
     let seq = OnlineSequence::generate(&small_params(70)).unwrap();
