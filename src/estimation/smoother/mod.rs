@@ -73,8 +73,9 @@
 //! # Ok::<(), sightline::estimation::EstimationError>(())
 //! ```
 //!
-//! A slice costs one whole-graph factorisation per iteration (about 20–60 ms at 5,000
-//! keyframes of the online flight): the work budget is iterations, not time.
+//! A slice costs one whole-graph iteration (relinearisation, assembly, ordering and
+//! factorisation of the whole graph: 60–200 ms at 5,000 keyframes of the online flight, up to
+//! 1.1 s at 20,000): the budget is iterations, not a bound on one call's time.
 //!
 //! A failed update, settle or slice (singular system, bad input) returns the error and leaves
 //! the smoother exactly as it was before the call.
