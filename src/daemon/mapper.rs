@@ -562,8 +562,8 @@ impl Mapper {
 
     /// One settle slice if the smoother says one is due. In the pipeline, right after the
     /// update (not when the input queue is idle): deterministic, so a replay of the same inputs
-    /// slices at the same keyframes. A slice that fails leaves the smoother as it was, and the
-    /// next due slice tries again.
+    /// slices at the same keyframes. A slice that fails leaves the map as it was; the smoother
+    /// counts it as run, so the next one comes a period later, not after every keyframe.
     fn slice_if_due(&mut self) -> Option<UpdateReport> {
         if !self.smoother.slice_due() {
             return None;

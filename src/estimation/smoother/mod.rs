@@ -78,7 +78,7 @@
 //! 1.1 s at 20,000): the budget is iterations, not a bound on one call's time.
 //!
 //! A failed update, settle or slice (singular system, bad input) returns the error and leaves
-//! the smoother exactly as it was before the call.
+//! the smoother's graph and estimate exactly as they were before the call.
 
 // The online benchmark's driver (`bench smoother`): a fixture, not the API.
 #[cfg(any(test, feature = "bench-fixtures"))]
@@ -397,9 +397,10 @@ impl Smoother {
 
     /// Whether an online caller should run one [`Smoother::settle_slice`]`(1)` before the next
     /// update (off the update path: between messages, or timed apart): an update deferred
-    /// work past its budget, the last slice still lowered chi2 by more than
-    /// [`SLICE_CONTINUE_DECREASE`] of it, or the updates since the last slice have spent
-    /// [`SLICE_WORK_RATIO`] times the work of a slice. Bookkeeping of the smoother's own
+    /// work past its budget, the last slice still lowered chi2 by more than the routine
+    /// updates' tolerance (at least [`SLICE_CONTINUE_DECREASE`]) of it, or the updates since
+    /// the last slice have spent [`SLICE_WORK_RATIO`] times the work of a slice (a failed
+    /// slice counts as run). Bookkeeping of the smoother's own
     /// work: it reads no clock. Always `false` for [`Engine::Refactor`], whose updates end
     /// at the optimum.
     pub fn slice_due(&self) -> bool {
@@ -601,6 +602,10 @@ impl Smoother {
                             self.values.insert_variable(k, v);
                         }
                         self.local.restore(undo);
+                        // The schedule counts a failed slice as run, so an online caller does
+                        // not retry a whole-graph iteration that fails after every update.
+                        self.work_since_slice = 0;
+                        self.slice_wanted = false;
                         return Err(e);
                     }
                 }
