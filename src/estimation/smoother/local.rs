@@ -157,6 +157,11 @@ const MAX_REPEATS: usize = 2;
 /// A region grown past `1 / WHOLE_GRAPH_DIVISOR` of the variables becomes the whole graph.
 const WHOLE_GRAPH_DIVISOR: usize = 2;
 
+/// A settle may end on the Newton decrement its last factorisation measures after a
+/// relinearisation (no new factorisation) when that is below this fraction of its convergence
+/// test: the margin for the Hessian having moved with the Jacobians.
+const STALE_MARGIN: f64 = 0.1;
+
 /// Linearise in parallel above this many factors (below it the pool costs more than it saves).
 const PARALLEL_FACTORS: usize = 1024;
 
@@ -881,6 +886,7 @@ impl LocalEngine {
                 } else {
                     EXACT_THRESHOLD
                 },
+                false,
                 undo,
             )?;
             fresh_from = factors.len();
@@ -1096,6 +1102,7 @@ impl LocalEngine {
             factors.len(),
             tolerance,
             EXACT_THRESHOLD,
+            true,
             undo,
         )?;
         report.iterations = round.iterations;
@@ -1589,6 +1596,7 @@ impl LocalEngine {
         fresh_from: usize,
         tolerance: f64,
         exact_threshold: f64,
+        confirm_with_stale: bool,
         undo: &mut Undo,
     ) -> Result<RoundReport, EstimationError> {
         let summaries = params
@@ -1675,6 +1683,21 @@ impl LocalEngine {
         let mut stalled = false;
         while report.iterations < params.max_iterations {
             if !factored {
+                // With `confirm_with_stale` (the settle), the last factorisation measures the
+                // Newton decrement after a relinearisation: the step before moved the
+                // Jacobians by a hair, so `rhsᵀ H⁻¹ rhs` with the old `H` is the new one to
+                // first order (they agreed to six digits at 5,000 keyframes). Convergence seen
+                // there with a 10× margin ends the round without the new whole-graph
+                // factorisation that would only confirm it (270 ms at 20,000 keyframes).
+                if confirm_with_stale && report.iterations > 0 {
+                    let mut stale = ne.rhs.clone();
+                    system.cholesky.solve_in_place(&mut stale)?;
+                    let decrement: f64 = ne.rhs.iter().zip(&stale).map(|(r, d)| r * d).sum();
+                    if decrement.is_finite() && decrement <= STALE_MARGIN * 0.1 * tolerance {
+                        report.converged = true;
+                        break;
+                    }
+                }
                 system.cholesky.factorize(&system.pattern, &ne.h, None)?;
                 factored = true;
             }
@@ -1745,14 +1768,19 @@ impl LocalEngine {
             };
             let decrease = chi2 - c;
             chi2 = c;
-            // Nothing relinearised: the Jacobians, hence H and its factorisation, still hold.
-            self.assemble(&mut ne, &system, &round, relinearized == 0)?;
-            self.assemble_summaries(&mut ne, &system, &round, &slot_block, relinearized == 0);
-            factored = factored && relinearized == 0;
             if decrease.abs() <= params.relative_chi2_tolerance * chi2.max(1e-300) {
                 stalled = true;
                 break;
             }
+            if report.iterations >= params.max_iterations {
+                // Nothing reads the normal equations again: a slice's one iteration, or a
+                // round out of iterations, skips their assembly (85 ms at 20,000 keyframes).
+                break;
+            }
+            // Nothing relinearised: the Jacobians, hence H and its factorisation, still hold.
+            self.assemble(&mut ne, &system, &round, relinearized == 0)?;
+            self.assemble_summaries(&mut ne, &system, &round, &slot_block, relinearized == 0);
+            factored = factored && relinearized == 0;
         }
         report.exhausted = !report.converged && !stalled;
         // Exact at the end of the round: relinearise whatever moved more than a hair (if
