@@ -319,6 +319,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             )),
         }
     }
+    let smoother = args.smoother.params(Preset::Default)?;
     let online = if args.skip_online {
         None
     } else {
@@ -335,7 +336,6 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         };
         let start = Instant::now();
         let mut clock = || start.elapsed().as_secs_f64();
-        let smoother = args.smoother.params(Preset::Default)?;
         // The gap to the batch optimum is checked at the end of every lap (and at the end).
         let mut ends: Vec<usize> = (1000..=n).step_by(1000).collect();
         if ends.last() != Some(&n) {
@@ -417,7 +417,6 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
         })
     };
     let mut datasets = BTreeMap::new();
-    let dataset_smoother = args.smoother.params(Preset::Default)?;
     for path in files {
         let name = path
             .file_name()
@@ -434,7 +433,7 @@ pub fn run(args: BenchSmootherArgs) -> anyhow::Result<ExitCode> {
             eprintln!("bench smoother: {name} ...");
         }
         reset_peak_rss();
-        let mut row = bench_dataset(&path, args.repeats, &shipped, &dataset_smoother)
+        let mut row = bench_dataset(&path, args.repeats, &shipped, &smoother)
             .with_context(|| format!("{}", path.display()))?;
         row.peak_rss_mb = peak_rss_mb();
         datasets.insert(name, row);

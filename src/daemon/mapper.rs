@@ -50,18 +50,6 @@ impl MarginalSource for OnDemand<'_> {
     }
 }
 
-/// Adds `next`, a settle that followed `total`'s, to `total`: work summed, the end state `next`'s.
-fn absorb(total: &mut UpdateReport, next: &UpdateReport) {
-    total.iterations += next.iterations;
-    total.relinearized_factors += next.relinearized_factors;
-    total.reeliminated_variables += next.reeliminated_variables;
-    total.work += next.work;
-    total.chi2_after = next.chi2_after;
-    total.remainder_chi2 = next.remainder_chi2;
-    total.variables = next.variables;
-    total.factors = next.factors;
-}
-
 /// Why a detection or a sample was not used.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -591,7 +579,7 @@ impl Mapper {
             let total = match &mut total {
                 None => total.insert(r.clone()),
                 Some(t) => {
-                    absorb(t, &r);
+                    t.absorb(&r);
                     t
                 }
             };
@@ -610,7 +598,7 @@ impl Mapper {
         Ok(match total {
             None => full,
             Some(mut t) => {
-                absorb(&mut t, &full);
+                t.absorb(&full);
                 t
             }
         })

@@ -225,20 +225,6 @@ impl SparseInformation {
         Self::from_linear_factors(Layout::new(&dims), &lin)
     }
 
-    /// From lower-triangle triplets (row ≥ col; duplicates are summed, upper entries ignored).
-    pub fn from_lower_triplets(layout: Layout, mut t: Vec<(usize, usize, f64)>) -> Self {
-        t.retain(|e| e.0 >= e.1);
-        t.sort_unstable_by_key(|e| (e.1, e.0));
-        let mut lower: Vec<(usize, usize, f64)> = Vec::with_capacity(t.len());
-        for (r, c, v) in t {
-            match lower.last_mut() {
-                Some(last) if last.0 == r && last.1 == c => last.2 += v,
-                _ => lower.push((r, c, v)),
-            }
-        }
-        SparseInformation { layout, lower }
-    }
-
     /// The variable layout.
     pub fn layout(&self) -> &Layout {
         &self.layout

@@ -6,6 +6,7 @@ use crate::estimation::error::EstimationError;
 use crate::estimation::factor::Graph;
 use crate::estimation::solver::{Method, SolverParams, solve};
 use crate::estimation::synthetic::{OnlineSequence, SyntheticParams};
+use crate::estimation::values::Values;
 use crate::io::pipeline::percentile;
 
 /// Updates per statistics window: "at N keyframes" means the `WINDOW` updates ending with
@@ -73,6 +74,27 @@ pub struct Checkpoint {
 }
 
 impl Checkpoint {
+    /// `values` (the online estimate of a graph of `keyframes` keyframes) against the batch
+    /// optimum of `graph`, from a Gauss-Newton solve started there. The estimate's own chi2,
+    /// not the smoother's bookkept one (with lazy relinearisation that is the linear models').
+    pub fn against_batch(
+        graph: &Graph,
+        values: &Values,
+        keyframes: usize,
+    ) -> Result<Self, EstimationError> {
+        let batch = SolverParams {
+            relative_error_tol: 1e-14,
+            absolute_error_tol: 1e-12,
+            ..SolverParams::with_method(Method::GaussNewton)
+        };
+        let (_, r) = solve(graph, values, &batch)?;
+        Ok(Checkpoint {
+            keyframes,
+            chi2_online: r.chi2_initial,
+            chi2_batch: r.chi2_final,
+        })
+    }
+
     /// `(online − batch) / batch`: how far above the optimum the online estimate is.
     pub fn gap_rel(&self) -> f64 {
         (self.chi2_online - self.chi2_batch) / self.chi2_batch
@@ -171,18 +193,13 @@ pub fn run_online(
         for f in step.factors() {
             graph.add_boxed(f);
         }
-        let batch = SolverParams {
-            relative_error_tol: 1e-14,
-            absolute_error_tol: 1e-12,
-            ..SolverParams::with_method(Method::GaussNewton)
-        };
         if step.index + 1 == closure {
             slices_at_closure = run.slice_s.len();
         }
         if recovering && step.index >= closure {
-            let (_, r) = solve(&graph, smoother.estimate(), &batch)?;
             let taken = step.index - closure + 1;
-            let gap = (r.chi2_initial - r.chi2_final) / r.chi2_final;
+            let gap =
+                Checkpoint::against_batch(&graph, smoother.estimate(), step.index + 1)?.gap_rel();
             run.recovery_gaps.push(gap);
             if gap <= RECOVERY_GAP {
                 run.recovery_updates = Some(taken);
@@ -193,14 +210,11 @@ pub fn run_online(
             }
         }
         if checkpoints.contains(&(step.index + 1)) {
-            let (_, r) = solve(&graph, smoother.estimate(), &batch)?;
-            // The estimate's own chi2, not the smoother's bookkept one (with lazy
-            // relinearisation that is the linear models' chi2).
-            run.checkpoints.push(Checkpoint {
-                keyframes: step.index + 1,
-                chi2_online: r.chi2_initial,
-                chi2_batch: r.chi2_final,
-            });
+            run.checkpoints.push(Checkpoint::against_batch(
+                &graph,
+                smoother.estimate(),
+                step.index + 1,
+            )?);
         }
     }
     if !checkpoints.is_empty() {

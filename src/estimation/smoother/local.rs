@@ -296,6 +296,11 @@ fn gemv_acc(y: &mut [f64], a: &DMatrix<f64>, x: &[f64]) {
     }
 }
 
+/// The Gauss-Newton model's decrease of chi2 for `step`, the solve of `H δ = rhs`: `rhsᵀ δ`.
+fn model_decrease(rhs: &[f64], step: &[f64]) -> f64 {
+    rhs.iter().zip(step).map(|(r, d)| r * d).sum()
+}
+
 /// `gᵀ D⁻¹ g` for a symmetric `D` (infinite if `D` is not positive definite), without
 /// allocating for the small blocks of variables (up to 8×8): it runs once per boundary
 /// variable per round.
@@ -997,10 +1002,8 @@ impl LocalEngine {
         let mut n = 0;
         for &v in region {
             let pinned = match summaries {
-                Some(threshold) if self.summary[v as usize].is_some() => {
-                    self.offset_of(v, values)?.amax() <= threshold
-                }
-                _ => false,
+                Some(threshold) => self.pinned_offset(v, values, threshold)?.is_some(),
+                None => false,
             };
             for &f in &self.vars[v as usize].factors {
                 if pinned && self.in_summary[f as usize] {
@@ -1013,6 +1016,22 @@ impl LocalEngine {
             }
         }
         Ok(n)
+    }
+
+    /// A round with summaries at `threshold` pins point `v` (its summary stands in for the
+    /// factors it holds) when `v` has a summary and is within `threshold` of its linearisation
+    /// point: then `v`'s offset there.
+    fn pinned_offset(
+        &self,
+        v: u32,
+        values: &Values,
+        threshold: f64,
+    ) -> Result<Option<DVector<f64>>, EstimationError> {
+        if self.summary[v as usize].is_none() {
+            return Ok(None);
+        }
+        let o = self.offset_of(v, values)?;
+        Ok((o.amax() <= threshold).then_some(o))
     }
 
     /// The cost variable `v` adds to a round it joins: its factors' cost, less those its own
@@ -1339,12 +1358,9 @@ impl LocalEngine {
         let mut hubs = Vec::new();
         if let Some(threshold) = summaries {
             for (s, &v) in region.iter().enumerate() {
-                if self.summary[v as usize].is_some() {
-                    let o = self.offset_of(v, values)?;
-                    if o.amax() <= threshold {
-                        pinned[s] = true;
-                        hubs.push((s, o));
-                    }
+                if let Some(o) = self.pinned_offset(v, values, threshold)? {
+                    pinned[s] = true;
+                    hubs.push((s, o));
                 }
             }
         }
@@ -1692,7 +1708,7 @@ impl LocalEngine {
                 if confirm_with_stale && report.iterations > 0 {
                     let mut stale = ne.rhs.clone();
                     system.cholesky.solve_in_place(&mut stale)?;
-                    let decrement: f64 = ne.rhs.iter().zip(&stale).map(|(r, d)| r * d).sum();
+                    let decrement = model_decrease(&ne.rhs, &stale);
                     if decrement.is_finite() && decrement <= STALE_MARGIN * 0.1 * tolerance {
                         report.converged = true;
                         break;
@@ -1712,7 +1728,7 @@ impl LocalEngine {
             report.iterations += 1;
             let max_step = step.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             // The Gauss-Newton model's decrease of chi2 for this step: rhsᵀ δ.
-            let predicted: f64 = ne.rhs.iter().zip(&step).map(|(r, d)| r * d).sum();
+            let predicted = model_decrease(&ne.rhs, &step);
             if predicted <= 0.1 * tolerance || max_step < params.step_tolerance {
                 report.converged = true;
                 break;

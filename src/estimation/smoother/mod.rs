@@ -295,6 +295,21 @@ pub struct UpdateReport {
     pub deferred: bool,
 }
 
+impl UpdateReport {
+    /// Adds `next`, a run that followed this one (a slice after a slice, a settle after
+    /// slices), to it: the work summed, the end state `next`'s.
+    pub fn absorb(&mut self, next: &UpdateReport) {
+        self.iterations += next.iterations;
+        self.relinearized_factors += next.relinearized_factors;
+        self.reeliminated_variables += next.reeliminated_variables;
+        self.work += next.work;
+        self.chi2_after = next.chi2_after;
+        self.remainder_chi2 = next.remainder_chi2;
+        self.variables = next.variables;
+        self.factors = next.factors;
+    }
+}
+
 /// What a slice of an anytime settle ([`Smoother::settle_slice`], [`Smoother::settle_until`])
 /// did, and whether the settle is finished.
 #[derive(Clone, Debug, PartialEq)]
@@ -315,16 +330,6 @@ pub struct SettleProgress {
 /// [`SettleProgress::done`], the optimum to [`SETTLE_TOLERANCE`], may not come while the flight
 /// goes on, and past this a slice finds no more than they left.
 pub const SLICE_CONTINUE_DECREASE: f64 = 1e-5;
-
-impl SettleProgress {
-    /// Whether an online caller should run another slice before its next update: the settle
-    /// is not done and this progress still lowered chi2 by more than
-    /// [`SLICE_CONTINUE_DECREASE`] of it.
-    pub fn worth_another(&self) -> bool {
-        let r = &self.report;
-        !self.done && r.chi2_before - r.chi2_after > SLICE_CONTINUE_DECREASE * r.chi2_after
-    }
-}
 
 /// A periodic settle slice ([`Smoother::slice_due`]) is due once the updates since the last
 /// slice have spent this many times the work of one whole-graph iteration (two passes over
@@ -557,14 +562,7 @@ impl Smoother {
             let next = self.settle_slice(1)?;
             total.done = next.done;
             total.slices += 1;
-            total.report.iterations += next.report.iterations;
-            total.report.relinearized_factors += next.report.relinearized_factors;
-            total.report.reeliminated_variables += next.report.reeliminated_variables;
-            total.report.work += next.report.work;
-            total.report.chi2_after = next.report.chi2_after;
-            total.report.remainder_chi2 = next.report.remainder_chi2;
-            total.report.variables = next.report.variables;
-            total.report.factors = next.report.factors;
+            total.report.absorb(&next.report);
         }
         Ok(total)
     }

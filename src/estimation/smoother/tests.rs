@@ -852,19 +852,6 @@ fn settle_until_stops_when_the_caller_says() {
     assert!((s.chi2() - once.chi2()).abs() <= 1e-9 * once.chi2());
 }
 
-/// The relative chi2 gap from `values` to the batch optimum of `graph` (a Gauss-Newton solve
-/// started there).
-fn gap_to_batch(graph: &crate::estimation::factor::Graph, values: &Values) -> f64 {
-    use crate::estimation::solver::{Method, SolverParams, solve};
-    let batch = SolverParams {
-        relative_error_tol: 1e-14,
-        absolute_error_tol: 1e-12,
-        ..SolverParams::with_method(Method::GaussNewton)
-    };
-    let (_, r) = solve(graph, values, &batch).unwrap();
-    (r.chi2_initial - r.chi2_final) / r.chi2_final
-}
-
 /// The bookkept remainder is block-diagonal and misses the drift a long loop closes through
 /// many landmark re-observations (none surprising alone): without settle slices the default
 /// drifts 0.4–1.7 % above the optimum on these flights (laps of 200 keyframes, seeds other
@@ -907,7 +894,11 @@ fn slices_when_due_catch_what_the_bookkeeping_misses() {
                     seq.steps.len()
                 );
             }
-            gaps.push(gap_to_batch(&graph, s.estimate()));
+            gaps.push(
+                super::bench::Checkpoint::against_batch(&graph, s.estimate(), seq.steps.len())
+                    .unwrap()
+                    .gap_rel(),
+            );
         }
         let (without, with) = (gaps[0], gaps[1]);
         assert!(
