@@ -24,7 +24,7 @@ struct Cli {
 enum Command {
     /// The built-in demo: the SITL and the daemon in one process fly survey, plan and goal.
     Demo(cli::daemon::DemoArgs),
-    /// The companion-computer daemon on a MAVLink link (DESIGN §7).
+    /// The companion-computer daemon on a MAVLink link (docs/design.md §7).
     Run(cli::daemon::RunArgs),
     /// A recorded flight (.tlog) through the daemon's pipeline again.
     Replay(cli::daemon::ReplayArgs),

@@ -1,7 +1,7 @@
-//! The daemon under the faults DESIGN §7 and the issue name, each in-process against the SITL on
-//! the virtual clock: the autopilot silent for 5 s and back, an odometry reset, NaN and infinite
-//! fields, an unknown track id mid-flight, detections older than the map, a mission upload that
-//! gets an error ACK, and a clean stop of the live daemon with its tlog flushed.
+//! The daemon under the faults docs/design.md §7 and the issue name, each in-process against the
+//! SITL on the virtual clock: the autopilot silent for 5 s and back, an odometry reset, NaN and
+//! infinite fields, an unknown track id mid-flight, detections older than the map, a mission upload
+//! that gets an error ACK, and a clean stop of the live daemon with its tlog flushed.
 
 use sightline::daemon::mapper::DropReason;
 use sightline::mav::dialect::{MavCmd, MavMessage, MavMissionResult, MavMissionType};

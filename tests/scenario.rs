@@ -1,6 +1,6 @@
-//! The thesis experiment (DESIGN §5, issue #3): both built-in scenarios, with the defaults, must
-//! reproduce the thesis' decisions — and the prediction of the viewpoint-aware planner must agree
-//! with reality.
+//! The thesis experiment (docs/design.md §5, issue #3): both built-in scenarios, with the defaults,
+//! must reproduce the thesis' decisions — and the prediction of the viewpoint-aware planner must
+//! agree with reality.
 
 use std::sync::OnceLock;
 

@@ -4,7 +4,7 @@
     sightline sitl --world sitl/worlds/multi-landmark.toml --speed 10 &
     .venv/bin/python sitl/examples/fly_mission.py --connect udpin:127.0.0.1:14550 [--file M.waypoints]
 
-Without --file it writes the thesis' SLAM leg plus trajectory T2 (DESIGN §5) around the
+Without --file it writes the thesis' SLAM leg plus trajectory T2 (docs/design.md §5) around the
 vehicle's origin and flies that.
 """
 

@@ -1,4 +1,4 @@
-//! `sightline scenario`: the thesis experiment (DESIGN §5) — table, JSON and figures.
+//! `sightline scenario`: the thesis experiment (docs/design.md §5) — table, JSON and figures.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
