@@ -1,22 +1,22 @@
 //! sightline: a companion-computer planner for drones that fly without GPS.
 //!
-//! Layers, with dependencies pointing one way (core ← adapter ← wiring):
-//! - [`estimation`]: variables, factors, the sparse smoother and marginals (pure).
-//! - [`perception`]: line-of-sight geometry and landmark re-identification (pure).
-//! - [`planning`]: viewpoint-aware belief space planning (pure).
-//! - [`scenario`]: the thesis experiment, offline (pure, plus figure rendering to strings).
-//! - [`io`]: graph files (g2o, GTSAM formats) and trajectories (TUM).
-//! - [`mav`]: the MAVLink adapter: dialect, typed events and commands, protocol state machines.
-//! - [`daemon`]: the companion-computer daemon: keyframes, map, planning, MAVLink session.
-//! - [`sitl`]: the simulated vehicle and world, and its MAVLink wiring.
+//! The workspace's crates are its layers, with dependencies pointing one way
+//! (core ← MAVLink kit ← SITL / daemon ← this binary):
+//! - `sightline-core` ([`estimation`], [`perception`], [`planning`], [`candidates`],
+//!   [`scenario`], [`evaluate`], [`io`]): the pure core.
+//! - `sightline-mavlink` ([`mav`]): dialect, framing, transports, typed events and the mission
+//!   state machines.
+//! - `sightline-sitl` ([`sitl`]): the simulated vehicle and world and their MAVLink wiring.
+//! - `sightline-daemon` ([`daemon`]): the companion-computer daemon.
+//! - this crate: the command line and the [`rig`] that flies the daemon against the SITL
+//!   (the demo and the soak).
+//!
+//! The re-exports below keep one path per item for the binary, the integration tests and the
+//! fuzz harness.
 
-pub mod candidates;
-pub mod daemon;
-pub mod estimation;
-pub mod evaluate;
-pub mod io;
-pub mod mav;
-pub mod perception;
-pub mod planning;
-pub mod scenario;
-pub mod sitl;
+pub use sightline_core::{candidates, estimation, evaluate, io, perception, planning, scenario};
+pub use sightline_daemon as daemon;
+pub use sightline_mavlink as mav;
+pub use sightline_sitl as sitl;
+
+pub mod rig;

@@ -4,10 +4,10 @@
 
 use std::path::{Path, PathBuf};
 
-use sightline::daemon::demo::{self, DemoOptions, DemoReport};
 use sightline::daemon::replay;
 use sightline::estimation::smoother::SmootherParams;
 use sightline::perception::IdentificationMode;
+use sightline::rig::demo::{self, DemoOptions, DemoReport};
 use sightline::sitl::world::World;
 
 fn root() -> &'static Path {

@@ -204,7 +204,6 @@ fn fuzz_an_empty_mission_file_is_refused_on_line_1() {
 /// Seeds: what the repository holds and what a flight sends.
 mod seeds {
     use super::harness::{self, ops};
-    use sightline::daemon::demo::{Flight, demo_config};
     use sightline::daemon::tlog;
     use sightline::estimation::smoother::SmootherParams;
     use sightline::mav::dialect::{DialectMessage, MavMissionType};
@@ -213,6 +212,7 @@ mod seeds {
         UploaderConfig,
     };
     use sightline::perception::IdentificationMode;
+    use sightline::rig::demo::{Flight, demo_config};
     use sightline::sitl::world::World;
     use std::path::Path;
 

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use sightline::daemon::soak::{self, Rss, SoakOptions, SoakReport};
+use sightline::rig::soak::{self, Rss, SoakOptions, SoakReport};
 use sightline::sitl::impair::ImpairParams;
 
 fn world() -> PathBuf {
@@ -147,10 +147,10 @@ fn the_soak_repeats_exactly_from_its_seed_and_json_has_the_issues_keys() {
 /// early from its timers), an upload in flight and cancelled by the loss, the autopilot back.
 #[test]
 fn the_daemon_heartbeats_at_1_hz_while_the_autopilot_is_lost_mid_upload_and_after() {
-    use sightline::daemon::demo::{Flight, HeartbeatWatch, demo_config};
     use sightline::estimation::smoother::SmootherParams;
     use sightline::mav::dialect::MavMessage;
     use sightline::perception::IdentificationMode;
+    use sightline::rig::demo::{Flight, HeartbeatWatch, demo_config};
     use sightline::sitl::autopilot::Out;
     use sightline::sitl::world::World;
 

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use sightline::daemon::soak::{self, Rss, SoakOptions};
+use sightline::rig::soak::{self, Rss, SoakOptions};
 use stats_alloc::{INSTRUMENTED_SYSTEM, StatsAlloc};
 
 #[global_allocator]

@@ -18,7 +18,6 @@ use std::sync::OnceLock;
 
 use super::ops::{Reader, dt_us, frame, next_op};
 use sightline::daemon::config::DaemonConfig;
-use sightline::daemon::demo::demo_config;
 use sightline::daemon::library::{load_library, planner_params};
 use sightline::daemon::mapper::{DropReason, MAX_PENDING_DETECTIONS};
 use sightline::daemon::pipeline::{Input, Output, Pipeline};
@@ -33,6 +32,7 @@ use sightline::mav::dialect::{
 use sightline::mav::frame::{DecodeEvent, FrameDecoder};
 use sightline::perception::IdentificationMode;
 use sightline::planning::{Candidate, PlannerParams};
+use sightline::rig::demo::demo_config;
 use sightline::sitl::world::World;
 
 /// Messages the daemon is fed (ids; index = the op's kind): HEARTBEAT, ODOMETRY,

@@ -8,9 +8,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use sightline::daemon::demo::{Flight, demo_config};
 use sightline::estimation::smoother::SmootherParams;
 use sightline::perception::IdentificationMode;
+use sightline::rig::demo::{Flight, demo_config};
 use sightline::sitl::world::World;
 
 use super::procfs::{cpu_s, peak_rss_mb};

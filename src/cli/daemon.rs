@@ -7,9 +7,10 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use sightline::daemon::config::DaemonConfig;
-use sightline::daemon::{demo, replay, runtime};
+use sightline::daemon::{replay, runtime};
 use sightline::estimation::smoother::SmootherParams;
 use sightline::perception::IdentificationMode;
+use sightline::rig::demo;
 use tokio_util::sync::CancellationToken;
 
 pub(crate) fn init_logs(verbose: bool) {

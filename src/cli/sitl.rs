@@ -29,7 +29,7 @@ THE VEHICLE
   sysid 1, compid 1, ArduCopter 4.5 personality (modes STABILIZE 0, ALT_HOLD 2, AUTO 3, GUIDED 4,
   LOITER 5, RTL 6, LAND 9, BRAKE 17), GPS-denied: it flies on a drifting visual-odometry estimate
   (ODOMETRY, LOCAL_NED, 30 Hz), reports ground truth as SIM_STATE; the camera is component 100
-  with its own HEARTBEAT and sends LANDMARK_OBSERVATION (id 43210, dialect mavlink/sightline.xml).
+  with its own HEARTBEAT and sends LANDMARK_OBSERVATION (id 43210, dialect crates/mavlink/definitions/sightline.xml).
   Without an origin at boot (the thesis worlds) it needs SET_GPS_GLOBAL_ORIGIN before AUTO.
 
 SIGNING

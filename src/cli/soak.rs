@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use sightline::daemon::soak::{self, Rss, SoakOptions};
+use sightline::rig::soak::{self, Rss, SoakOptions};
 
 use super::daemon::{init_logs, parse_mode};
 use super::procfs::{heap_mb, peak_rss_mb, rss_mb};

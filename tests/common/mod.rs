@@ -2,9 +2,9 @@
 
 use std::path::Path;
 
-use sightline::daemon::demo::{Flight, demo_config};
 use sightline::estimation::smoother::SmootherParams;
 use sightline::perception::IdentificationMode;
+use sightline::rig::demo::{Flight, demo_config};
 use sightline::sitl::world::World;
 
 /// Virtual seconds a faulted flight may take to reach the goal.

@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
-"""Writes pymavlink_stream.bin: frames encoded by pymavlink from mavlink/sightline.xml.
+"""Writes pymavlink_stream.bin: frames encoded by pymavlink from crates/mavlink/definitions/sightline.xml.
 
 The Rust test `mav::frame::tests::decodes_the_pymavlink_fixture` decodes it, so the CRC_EXTRA of
 LANDMARK_OBSERVATION and the field layout are checked against an independent implementation.
 Regenerate (pymavlink 2.4.50):
     python -m pymavlink.tools.mavgen --lang=Python3 --wire-protocol=2.0 \
-        --output=sightline_dialect.py mavlink/sightline.xml
+        --output=sightline_dialect.py crates/mavlink/definitions/sightline.xml
     python tests/data/mav/make_pymavlink_stream.py sightline_dialect.py tests/data/mav/pymavlink_stream.bin
 """
 import importlib.util
