@@ -1,0 +1,311 @@
+//! Grayscale textures with a box-filtered mip pyramid, and their trilinear sampling.
+//!
+//! Texture coordinates `(s, t)` are in base-level texels, continuous: texel `(x, y)` covers
+//! `[x, x+1) × [y, y+1)` (centre at `+0.5`), s right, t down, as the image's u and v.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use crate::error::{RenderError, check};
+use crate::gray::GrayImage;
+
+/// Largest texture side accepted, texels.
+pub const MAX_TEXTURE_PX: u32 = 8192;
+
+/// One level of the pyramid with its scale from base-level coordinates.
+#[derive(Debug, PartialEq)]
+pub(crate) struct Level {
+    pub(crate) image: GrayImage,
+    w: i32,
+    h: i32,
+    /// Level texels per base texel along s and t, times 256 (fixed-point positions).
+    sx256: f32,
+    sy256: f32,
+}
+
+/// A grayscale texture and its mip pyramid (each level the 2×2 box average of the one below,
+/// down to 1×1). Cloning shares the pixels.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Texture {
+    levels: Arc<[Level]>,
+}
+
+impl Texture {
+    /// The texture of an image (its base level); builds the pyramid.
+    pub fn from_image(base: GrayImage) -> Result<Texture, RenderError> {
+        base.validate()?;
+        let max = f64::from(MAX_TEXTURE_PX);
+        check(
+            || "texture width".into(),
+            f64::from(base.width),
+            f64::from(base.width) <= max,
+            "must be ≤ 8192",
+        )?;
+        check(
+            || "texture height".into(),
+            f64::from(base.height),
+            f64::from(base.height) <= max,
+            "must be ≤ 8192",
+        )?;
+        let (w0, h0) = (base.width as f32, base.height as f32);
+        let mut images = vec![base];
+        loop {
+            let last = images.last().expect("the base level is there");
+            if last.width == 1 && last.height == 1 {
+                break;
+            }
+            let next = downsample(last);
+            images.push(next);
+        }
+        let levels = images
+            .into_iter()
+            .map(|image| Level {
+                w: image.width as i32,
+                h: image.height as i32,
+                sx256: 256.0 * image.width as f32 / w0,
+                sy256: 256.0 * image.height as f32 / h0,
+                image,
+            })
+            .collect();
+        Ok(Texture { levels })
+    }
+
+    /// A PNG file's texture (8-bit gray, gray+alpha, RGB or RGBA, converted to gray).
+    pub fn from_png(path: impl AsRef<Path>) -> Result<Texture, RenderError> {
+        Texture::from_image(GrayImage::load_png(path)?)
+    }
+
+    /// A seeded procedural texture, `size_px` square, rich in blobs and corners at several
+    /// scales (see [`crate::procedural`]). Textures of one `family_seed` share their statistics;
+    /// two `(family_seed, instance_seed)` pairs never share a random stream.
+    pub fn procedural(
+        family_seed: u64,
+        instance_seed: u64,
+        size_px: u32,
+    ) -> Result<Texture, RenderError> {
+        check(
+            || "procedural size_px".into(),
+            f64::from(size_px),
+            (8..=MAX_TEXTURE_PX).contains(&size_px),
+            "must be in [8, 8192]",
+        )?;
+        Texture::from_image(crate::procedural::generate(
+            family_seed,
+            instance_seed,
+            size_px,
+        ))
+    }
+
+    /// Base-level width, texels.
+    pub fn width_px(&self) -> u32 {
+        self.levels[0].image.width
+    }
+
+    /// Base-level height, texels.
+    pub fn height_px(&self) -> u32 {
+        self.levels[0].image.height
+    }
+
+    /// The base level.
+    pub fn base(&self) -> &GrayImage {
+        &self.levels[0].image
+    }
+
+    /// Number of pyramid levels (the last is 1×1).
+    pub fn level_count(&self) -> usize {
+        self.levels.len()
+    }
+
+    /// Pyramid level `i` (0 = base), if there is one.
+    pub fn level(&self, i: usize) -> Option<&GrayImage> {
+        self.levels.get(i).map(|l| &l.image)
+    }
+
+    /// Trilinear sample at base-level coordinates `(s, t)` with level of detail `lod`
+    /// (log2 of the footprint in base texels; ≤ 0 is the base level). `WRAP` tiles the texture;
+    /// otherwise coordinates clamp to the edge texels. With `WRAP`, `s` and `t` must already
+    /// lie in `[0, width]` and `[0, height]` (see [`wrap_coordinate`]).
+    #[inline(always)]
+    pub(crate) fn sample<const WRAP: bool>(&self, s: f32, t: f32, lod: f32) -> f32 {
+        let top = (self.levels.len() - 1) as f32;
+        if lod <= 0.0 || lod.is_nan() {
+            return bilinear::<WRAP>(&self.levels[0], s, t);
+        }
+        let lod = lod.min(top);
+        let l0 = lod as usize;
+        let frac = lod - l0 as f32;
+        let a = bilinear::<WRAP>(&self.levels[l0], s, t);
+        if l0 + 1 >= self.levels.len() || frac <= 0.0 {
+            return a;
+        }
+        let b = bilinear::<WRAP>(&self.levels[l0 + 1], s, t);
+        a + (b - a) * frac
+    }
+}
+
+/// `x` reduced into `[0, period]` (float rounding can give either end).
+#[inline(always)]
+pub(crate) fn wrap_coordinate(x: f32, period: f32, inv_period: f32) -> f32 {
+    x - round_i32(x * inv_period - 0.5) as f32 * period
+}
+
+/// 1.5·2²³: added to an f32 below 2²² in magnitude, it leaves the nearest integer in the low
+/// mantissa bits.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+
+/// The nearest integer to `x` (ties to even) for |x| < 2²², by the float-add trick: `as` would
+/// cost a saturation check per conversion, and the baseline x86-64 target has no rounding
+/// instruction. Larger or non-finite `x` give a meaningless integer, which callers clamp.
+#[inline(always)]
+fn round_i32(x: f32) -> i32 {
+    ((x + ROUND_MAGIC).to_bits() as i32).wrapping_sub(0x4B40_0000)
+}
+
+/// Bilinear sample of one level at base-level coordinates, in fixed point: positions in 1/256
+/// texel, weights in 8 bits (a 1/256-texel position step is far below what the eye or SIFT sees).
+#[inline(always)]
+fn bilinear<const WRAP: bool>(l: &Level, s: f32, t: f32) -> f32 {
+    // Texel centres sit at +0.5: subtract half a texel (128/256) before splitting.
+    let x = round_i32(s * l.sx256 - 128.0);
+    let y = round_i32(t * l.sy256 - 128.0);
+    let (fx, fy) = (x & 255, y & 255);
+    let (x0, x1) = neighbours::<WRAP>(x >> 8, l.w);
+    let (y0, y1) = neighbours::<WRAP>(y >> 8, l.h);
+    let data = &l.image.data;
+    let w = l.w as usize;
+    let (r0, r1) = (y0 * w, y1 * w);
+    let p00 = i32::from(data[r0 + x0]);
+    let p10 = i32::from(data[r0 + x1]);
+    let p01 = i32::from(data[r1 + x0]);
+    let p11 = i32::from(data[r1 + x1]);
+    // Top and bottom rows ×256, the result ×65536: at most 255·65536, well inside i32.
+    let top = (p00 << 8) + (p10 - p00) * fx;
+    let bottom = (p01 << 8) + (p11 - p01) * fx;
+    ((top << 8) + (bottom - top) * fy) as f32 * (1.0 / 65536.0)
+}
+
+/// The two texel indices either side of a sample whose left texel is `i`, wrapped or clamped
+/// into `[0, n)`. Wrapped coordinates arrive reduced (`i ∈ [−1, n)`); the final clamp only
+/// keeps a meaningless coordinate (non-finite or huge) inside the level.
+#[inline(always)]
+fn neighbours<const WRAP: bool>(i: i32, n: i32) -> (usize, usize) {
+    let (a, b) = if WRAP {
+        let a = if i < 0 { i + n } else { i };
+        let b = if i + 1 >= n { i + 1 - n } else { i + 1 };
+        (a, b)
+    } else {
+        (i, i + 1)
+    };
+    (a.clamp(0, n - 1) as usize, b.clamp(0, n - 1) as usize)
+}
+
+/// The next pyramid level: 2×2 box average, rounding half up; an odd last row or column is
+/// averaged with itself.
+fn downsample(src: &GrayImage) -> GrayImage {
+    let (w, h) = (src.width as usize, src.height as usize);
+    let (nw, nh) = (w.div_ceil(2), h.div_ceil(2));
+    let mut data = Vec::with_capacity(nw * nh);
+    for y in 0..nh {
+        let ya = 2 * y;
+        let yb = (2 * y + 1).min(h - 1);
+        let (ra, rb) = (&src.data[ya * w..][..w], &src.data[yb * w..][..w]);
+        for x in 0..nw {
+            let xa = 2 * x;
+            let xb = (2 * x + 1).min(w - 1);
+            let sum = u32::from(ra[xa]) + u32::from(ra[xb]) + u32::from(rb[xa]) + u32::from(rb[xb]);
+            data.push(((sum + 2) / 4) as u8);
+        }
+    }
+    GrayImage {
+        width: nw as u32,
+        height: nh as u32,
+        data,
+    }
+}
+
+/// `log2(x)` to within 0.008 without a libm call: exponent bits plus a quadratic in the mantissa.
+/// Zero and subnormals give about −127, infinity and NaN about +129: both clamp to a valid level.
+#[inline(always)]
+pub(crate) fn log2_approx(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let exponent = ((bits >> 23) & 0xff) as i32 - 127;
+    let m = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000) - 1.0;
+    exponent as f32 + m + 0.3466 * m * (1.0 - m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(w: u32, h: u32) -> GrayImage {
+        let data = (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x * 7 + y * 3) as u8))
+            .collect();
+        GrayImage {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+
+    #[test]
+    fn pyramid_goes_down_to_one_texel_and_keeps_the_mean() {
+        let t = Texture::from_image(GrayImage::filled(12, 5, 77)).unwrap();
+        let sizes: Vec<_> = (0..t.level_count())
+            .map(|i| (t.level(i).unwrap().width, t.level(i).unwrap().height))
+            .collect();
+        assert_eq!(sizes, vec![(12, 5), (6, 3), (3, 2), (2, 1), (1, 1)]);
+        assert!(t.level(4).unwrap().data == vec![77]);
+    }
+
+    #[test]
+    fn bilinear_at_texel_centres_returns_texels_and_interpolates_between() {
+        let t = Texture::from_image(ramp(8, 8)).unwrap();
+        for (x, y) in [(0u32, 0u32), (3, 5), (7, 7)] {
+            let v = t.sample::<false>(x as f32 + 0.5, y as f32 + 0.5, -1.0);
+            assert_eq!(v, f32::from(t.base().get(x, y).unwrap()));
+        }
+        let mid = t.sample::<false>(2.0, 3.5, 0.0);
+        let (a, b) = (t.base().get(1, 3).unwrap(), t.base().get(2, 3).unwrap());
+        assert!((mid - (f32::from(a) + f32::from(b)) / 2.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn wrapping_joins_the_last_texel_to_the_first() {
+        let t = Texture::from_image(ramp(8, 4)).unwrap();
+        let s = wrap_coordinate(-0.0001 + 8.0 * 3.0, 8.0, 1.0 / 8.0);
+        assert!((0.0..=8.0).contains(&s));
+        let edge = t.sample::<true>(8.0, 0.5, 0.0);
+        let (a, b) = (t.base().get(7, 0).unwrap(), t.base().get(0, 0).unwrap());
+        assert!((edge - (f32::from(a) + f32::from(b)) / 2.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn log2_is_close() {
+        for x in [1e-6f32, 0.3, 1.0, 1.5, 2.0, 3.0, 1000.0, 1e12] {
+            assert!((log2_approx(x) - x.log2()).abs() < 0.008, "{x}");
+        }
+        assert!(log2_approx(0.0) < -100.0 && log2_approx(f32::INFINITY) > 100.0);
+    }
+
+    #[test]
+    fn round_matches_std() {
+        for x in [
+            -2.5f32,
+            -1.0,
+            -0.7,
+            -0.2,
+            0.0,
+            0.7,
+            1.5,
+            3.0,
+            1e6 + 0.25,
+            4_000_000.0,
+        ] {
+            assert_eq!(round_i32(x), x.round_ties_even() as i32, "{x}");
+        }
+        // Out of range it is meaningless but neither panics nor escapes the clamps.
+        let _ = neighbours::<true>(round_i32(f32::NAN) >> 8, 7);
+        assert!(neighbours::<false>(round_i32(1e30) >> 8, 7).0 < 7);
+    }
+}
