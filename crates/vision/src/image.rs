@@ -118,15 +118,14 @@ impl Window {
         self.row1 - self.row0
     }
 
-    /// Copies the window out of `image` into a contiguous buffer, so SIFT sees only it.
-    pub fn copy_from(&self, image: &ImageView<'_>) -> Vec<u8> {
-        let stride = image.width as usize;
-        let mut out = Vec::with_capacity(self.width() as usize * self.height() as usize);
-        for row in self.row0..self.row1 {
+    /// Copies the window out of `image` into `out` (`width * height` bytes, row-major), so
+    /// that SIFT sees the window alone.
+    pub fn copy_into(&self, image: &ImageView<'_>, out: &mut [u8]) {
+        let (w, stride) = (self.width() as usize, image.width as usize);
+        for (i, row) in (self.row0..self.row1).enumerate() {
             let start = row as usize * stride + self.col0 as usize;
-            out.extend_from_slice(&image.data[start..start + self.width() as usize]);
+            out[i * w..(i + 1) * w].copy_from_slice(&image.data[start..start + w]);
         }
-        out
     }
 }
 

@@ -2,6 +2,7 @@
 
 use opencv::core::{self, DMatch, KeyPoint, Mat, Ptr, Vector};
 use opencv::features2d::{BFMatcher, SIFT};
+use opencv::imgproc;
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -87,6 +88,8 @@ pub struct Matcher {
     params: MatcherParams,
     sift: Ptr<SIFT>,
     bf: Ptr<BFMatcher>,
+    /// One stored view's descriptors as `f32`, reused across views.
+    view_f32: Vec<f32>,
 }
 
 impl std::fmt::Debug for Matcher {
@@ -105,7 +108,7 @@ impl Matcher {
     pub fn new(params: MatcherParams) -> Result<Self, VisionError> {
         params.validate()?;
         core::set_num_threads(1).op("set_num_threads")?;
-        // nfeatures = 0: keep every keypoint here; the cap applies after the region filter.
+        // nfeatures = 0: OpenCV would cap before the region mask; the cap applies after it.
         let sift = SIFT::create_with_descriptor_type(
             0,
             SIFT_OCTAVE_LAYERS,
@@ -115,8 +118,13 @@ impl Matcher {
             core::CV_8U,
         )
         .op("SIFT create")?;
-        let bf = BFMatcher::create(core::NORM_L2, false).op("BFMatcher create")?;
-        Ok(Self { params, sift, bf })
+        let bf = BFMatcher::create(core::NORM_L2SQR, false).op("BFMatcher create")?;
+        Ok(Self {
+            params,
+            sift,
+            bf,
+            view_f32: Vec::new(),
+        })
     }
 
     /// The parameters in force.
@@ -156,42 +164,79 @@ impl Matcher {
         .ok_or_else(outside)?;
         self.seed_rng()?;
 
-        let pixels = context.copy_from(&image);
-        let mat =
-            Mat::new_rows_cols_with_data(context.height() as i32, context.width() as i32, &pixels)
-                .op("wrap region pixels")?;
-        let mut detected = Vector::<KeyPoint>::new();
-        self.sift
-            .detect(&mat, &mut detected, &core::no_array())
-            .op("SIFT detect")?;
-
-        let (du, dv) = (context.col0 as f32, context.row0 as f32);
-        let mut kept: Vec<(usize, KeyPoint)> = detected
-            .iter()
-            .enumerate()
-            .filter(|(_, kp)| {
-                let p = kp.pt();
-                region.contains(f64::from(p.x + du), f64::from(p.y + dv))
-            })
-            .collect();
-        // Strongest first; the stable sort breaks equal responses by detection order.
-        kept.sort_by(|a, b| b.1.response().total_cmp(&a.1.response()));
-        kept.truncate(self.params.max_keypoints as usize);
-        if kept.is_empty() {
-            return Ok(Features::default());
+        // Large regions are shrunk to `max_region_px` on their long side: SIFT's cost grows
+        // with pixels (it first doubles the image), and it is scale-invariant anyway.
+        let long_side = (region.u_max - region.u_min).max(region.v_max - region.v_min);
+        let max_side = f64::from(self.params.max_region_px);
+        let scale = if long_side > max_side {
+            max_side / long_side
+        } else {
+            1.0
+        };
+        let mut full = Mat::new_rows_cols_with_default(
+            context.height() as i32,
+            context.width() as i32,
+            core::CV_8U,
+            core::Scalar::all(0.0),
+        )
+        .op("region buffer")?;
+        context.copy_into(&image, full.data_bytes_mut().op("region buffer")?);
+        let mut shrunk = Mat::default();
+        if scale < 1.0 {
+            let size = core::Size::new(
+                ((f64::from(context.width()) * scale).round() as i32).max(1),
+                ((f64::from(context.height()) * scale).round() as i32).max(1),
+            );
+            imgproc::resize(&full, &mut shrunk, size, 0.0, 0.0, imgproc::INTER_AREA)
+                .op("resize region")?;
         }
-        let mut keypoints: Vector<KeyPoint> = kept.into_iter().map(|(_, kp)| kp).collect();
+        let work: &Mat = if scale < 1.0 { &shrunk } else { &full };
+        // Actual factors after rounding; resize maps pixel centres as x_w = (x + 0.5) s - 0.5.
+        let (su, sv) = (
+            f64::from(work.cols()) / f64::from(context.width()),
+            f64::from(work.rows()) / f64::from(context.height()),
+        );
+        let (du, dv) = (f64::from(context.col0), f64::from(context.row0));
+        let to_full = |p: core::Point2f| {
+            [
+                ((f64::from(p.x) + 0.5) / su - 0.5 + du) as f32,
+                ((f64::from(p.y) + 0.5) / sv - 0.5 + dv) as f32,
+            ]
+        };
+
+        // Keypoints only inside the region: the margin is SIFT's context, not the landmark.
+        let mut mask = Mat::new_rows_cols_with_default(
+            work.rows(),
+            work.cols(),
+            core::CV_8U,
+            core::Scalar::all(0.0),
+        )
+        .op("region mask")?;
+        {
+            let cols = work.cols() as usize;
+            let bytes = mask.data_bytes_mut().op("region mask")?;
+            for (i, px) in bytes.iter_mut().enumerate() {
+                let p = core::Point2f::new((i % cols) as f32, (i / cols) as f32);
+                let [u, v] = to_full(p);
+                if region.contains(f64::from(u), f64::from(v)) {
+                    *px = 255;
+                }
+            }
+        }
+        let mut keypoints = Vector::<KeyPoint>::new();
         let mut descriptors = Mat::default();
         self.sift
-            .compute(&mat, &mut keypoints, &mut descriptors)
-            .op("SIFT compute")?;
-
+            .detect_and_compute(work, &mask, &mut keypoints, &mut descriptors, false)
+            .op("SIFT detect_and_compute")?;
+        if keypoints.is_empty() {
+            return Ok(Features::default());
+        }
         let bytes = descriptors.data_bytes().op("read descriptors")?;
         if descriptors.cols() as usize != DESCRIPTOR_LEN
             || descriptors.rows() as usize != keypoints.len()
         {
             return Err(VisionError::OpenCv {
-                op: "SIFT compute",
+                op: "SIFT detect_and_compute",
                 code: core::StsUnmatchedSizes,
                 message: format!(
                     "{} descriptors of {} bytes for {} keypoints",
@@ -201,14 +246,17 @@ impl Matcher {
                 ),
             });
         }
-        let positions = keypoints
-            .iter()
-            .map(|kp| {
-                let p = kp.pt();
-                [p.x + du, p.y + dv]
-            })
-            .collect();
-        Features::new(positions, bytes.to_vec())
+        // Strongest first; the stable sort breaks equal responses by detection order.
+        let mut order: Vec<(usize, KeyPoint)> = keypoints.iter().enumerate().collect();
+        order.sort_by(|a, b| b.1.response().total_cmp(&a.1.response()));
+        order.truncate(self.params.max_keypoints as usize);
+        let mut positions = Vec::with_capacity(order.len());
+        let mut kept = Vec::with_capacity(order.len() * DESCRIPTOR_LEN);
+        for (i, kp) in order {
+            positions.push(to_full(kp.pt()));
+            kept.extend_from_slice(&bytes[i * DESCRIPTOR_LEN..(i + 1) * DESCRIPTOR_LEN]);
+        }
+        Features::new(positions, kept)
     }
 
     /// Scores `query` against one stored view: k = 2 nearest neighbours (L2) with Lowe's
@@ -219,7 +267,8 @@ impl Matcher {
         view: &Features,
     ) -> Result<ViewScore, VisionError> {
         self.seed_rng()?;
-        let matches = self.putative_matches(query, view)?;
+        let query_f32 = widen(query);
+        let matches = self.putative_matches(query, &query_f32, view)?;
         self.verify(matches)
     }
 
@@ -236,21 +285,32 @@ impl Matcher {
         })
     }
 
+    /// Ratio-test matches of `query` (with its descriptors widened to `f32` in `query_f32`)
+    /// in `view`.
     fn putative_matches(
-        &self,
+        &mut self,
         query: &Features,
+        query_f32: &[f32],
         view: &Features,
     ) -> Result<Vec<Correspondence>, VisionError> {
         // Ratio test needs a second neighbour.
         if query.is_empty() || view.len() < 2 {
             return Ok(Vec::new());
         }
-        let q = descriptor_mat(query)?;
-        let t = descriptor_mat(view)?;
+        // OpenCV's brute-force L2 on floats is SIMD and about 3.5x faster than on bytes here,
+        // so the stored bytes are widened per view (linear in the view, against the quadratic
+        // distance count) into a buffer kept across calls.
+        self.view_f32.clear();
+        self.view_f32
+            .extend(view.descriptors().iter().map(|&b| f32::from(b)));
+        let q = f32_mat(query_f32, query.len())?;
+        let t = f32_mat(&self.view_f32, view.len())?;
         let mut knn = Vector::<Vector<DMatch>>::new();
+        // Squared distances (no square roots); the ratio test squares the ratio to match.
         self.bf
             .knn_train_match(&q, &t, &mut knn, 2, &core::no_array(), false)
             .op("BFMatcher knn_train_match")?;
+        let ratio_sq = self.params.ratio * self.params.ratio;
 
         // Best match per view keypoint, then per query position (SIFT gives one position
         // several orientations; each would otherwise count as its own inlier).
@@ -260,7 +320,7 @@ impl Matcher {
                 continue;
             }
             let (m0, m1) = (pair.get(0).op("knn pair")?, pair.get(1).op("knn pair")?);
-            if m0.distance >= self.params.ratio * m1.distance {
+            if m0.distance >= ratio_sq * m1.distance {
                 continue;
             }
             let slot = &mut by_train[m0.train_idx as usize];
@@ -304,9 +364,10 @@ impl Matcher {
         store: &ViewStore,
     ) -> Result<Identification, VisionError> {
         self.seed_rng()?;
+        let query_f32 = widen(query);
         let mut scores = Vec::with_capacity(store.len());
         for (track_id, views) in store.tracks() {
-            scores.push(self.score_track(query, track_id, views)?);
+            scores.push(self.score_track(query, &query_f32, track_id, views)?);
         }
         let mut ranked: Vec<&TrackScore> = scores.iter().collect();
         ranked.sort_by(|a, b| b.inliers.cmp(&a.inliers).then(a.track_id.cmp(&b.track_id)));
@@ -327,14 +388,15 @@ impl Matcher {
     }
 
     fn score_track(
-        &self,
+        &mut self,
         query: &Features,
+        query_f32: &[f32],
         track_id: TrackId,
         views: &[StoredView],
     ) -> Result<TrackScore, VisionError> {
         let mut candidates = Vec::with_capacity(views.len());
         for (i, v) in views.iter().enumerate() {
-            candidates.push((i, self.putative_matches(query, v.features())?));
+            candidates.push((i, self.putative_matches(query, query_f32, v.features())?));
         }
         let putative_matches = candidates.iter().map(|c| c.1.len()).max().unwrap_or(0) as u32;
         candidates.sort_by(|a, b| b.1.len().cmp(&a.1.len()).then(a.0.cmp(&b.0)));
@@ -368,8 +430,12 @@ impl Matcher {
     }
 }
 
-/// A zero-copy `rows x 128` `CV_8U` view of the descriptors.
-fn descriptor_mat(f: &Features) -> Result<opencv::boxed_ref::BoxedRef<'_, Mat>, VisionError> {
-    Mat::new_rows_cols_with_data(f.len() as i32, DESCRIPTOR_LEN as i32, f.descriptors())
-        .op("wrap descriptors")
+/// Descriptor bytes as `f32`, OpenCV's fast path for L2.
+fn widen(f: &Features) -> Vec<f32> {
+    f.descriptors().iter().map(|&b| f32::from(b)).collect()
+}
+
+/// A zero-copy `rows x 128` `CV_32F` view of widened descriptors.
+fn f32_mat(data: &[f32], rows: usize) -> Result<opencv::boxed_ref::BoxedRef<'_, Mat>, VisionError> {
+    Mat::new_rows_cols_with_data(rows as i32, DESCRIPTOR_LEN as i32, data).op("wrap descriptors")
 }

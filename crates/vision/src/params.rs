@@ -30,6 +30,9 @@ pub struct MatcherParams {
     pub max_faces: u32,
     /// SIFT keypoints kept per region, strongest first.
     pub max_keypoints: u32,
+    /// Regions longer than this on either side are shrunk to it before SIFT, pixels: SIFT's
+    /// cost grows with the region's area.
+    pub max_region_px: u32,
     /// Views stored per track; when full, views are dropped to keep the rest spread over
     /// directions.
     pub max_views_per_track: u32,
@@ -49,8 +52,9 @@ impl Default for MatcherParams {
             min_inliers: 12,
             min_face_inliers: 8,
             max_faces: 3,
-            max_keypoints: 500,
-            max_views_per_track: 8,
+            max_keypoints: 128,
+            max_region_px: 128,
+            max_views_per_track: 4,
             region_margin_px: 16,
             seed: 0,
         }
@@ -107,6 +111,13 @@ impl MatcherParams {
                 "max_keypoints",
                 self.max_keypoints,
                 "must be at least min_inliers",
+            ));
+        }
+        if !(16..=4096).contains(&self.max_region_px) {
+            return Err(invalid(
+                "max_region_px",
+                self.max_region_px,
+                "must lie in 16..=4096",
             ));
         }
         if self.max_views_per_track == 0 {

@@ -53,12 +53,20 @@ pub fn intrinsics() -> Matrix3<f64> {
 /// A seeded texture of `side x side` pixels with structure at several scales: filled
 /// rectangles (corners), Gaussian blobs of both signs, and a checker patch.
 pub fn texture(seed: u64, side: u32) -> Vec<u8> {
+    texture_with_density(seed, side, 1)
+}
+
+/// As [`texture`], with `density` times as many rectangles and blobs, drawn smaller: more
+/// keypoints per region.
+pub fn texture_with_density(seed: u64, side: u32, density: u32) -> Vec<u8> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let k = f64::from(density.max(1));
     let n = side as usize;
     let s = f64::from(side);
     let mut img = vec![128.0f64; n * n];
-    for _ in 0..40 {
-        let (w, h) = (rng.random_range(4.0..s / 4.0), rng.random_range(4.0..s / 4.0));
+    for _ in 0..40 * density.max(1) {
+        let big = s / (4.0 * k.sqrt());
+        let (w, h) = (rng.random_range(3.0..big), rng.random_range(3.0..big));
         let (x0, y0) = (rng.random_range(0.0..s - w), rng.random_range(0.0..s - h));
         let level = rng.random_range(0.0..255.0);
         for y in y0 as usize..(y0 + h) as usize {
@@ -67,8 +75,8 @@ pub fn texture(seed: u64, side: u32) -> Vec<u8> {
             }
         }
     }
-    for _ in 0..60 {
-        let sigma: f64 = rng.random_range(2.0..s / 12.0);
+    for _ in 0..60 * density.max(1) {
+        let sigma: f64 = rng.random_range(1.5..s / (12.0 * k.sqrt()));
         let (cx, cy) = (rng.random_range(0.0..s), rng.random_range(0.0..s));
         let amp = rng.random_range(40.0..120.0) * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let r = (3.0 * sigma) as i64;
@@ -80,7 +88,10 @@ pub fn texture(seed: u64, side: u32) -> Vec<u8> {
         }
     }
     let cell = rng.random_range(6.0..14.0);
-    let (x0, y0) = (rng.random_range(0.0..s * 0.6), rng.random_range(0.0..s * 0.6));
+    let (x0, y0) = (
+        rng.random_range(0.0..s * 0.6),
+        rng.random_range(0.0..s * 0.6),
+    );
     for y in y0 as usize..((y0 + 4.0 * cell) as usize).min(n) {
         for x in x0 as usize..((x0 + 4.0 * cell) as usize).min(n) {
             let odd = (((x as f64 - x0) / cell) as i64 + ((y as f64 - y0) / cell) as i64) % 2;
