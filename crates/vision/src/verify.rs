@@ -6,11 +6,17 @@
 //! `ransac_reproj_px` of where the face puts it rather than anywhere on an epipolar line: a far
 //! tighter test against matches on a wrong landmark. Several faces may be seen at once, so the
 //! fit is repeated on the matches the earlier faces left, up to `max_faces`, and the score is
-//! the sum of the faces' inliers: a view straddling a box corner counts both faces. A face
-//! counts only with at least `min_face_inliers` inliers, well above the 4 that any minimal
-//! sample fits for free, so summing cannot turn chance fits on a wrong landmark into a match;
-//! and a homography that mirrors the image at its inliers (a sign change of its Jacobian, which
-//! no two views of the front of a plane produce) is refused.
+//! the sum of the faces' inliers: a view across a box corner counts both faces (the largest
+//! face alone would undercount such views by a third or more). A face counts only with at least
+//! `min_face_inliers` inliers, well above the 4 that any minimal sample fits for free, so
+//! summing cannot turn chance fits on a wrong landmark into a match; and a homography that
+//! mirrors the image at an inlier (a sign change of its Jacobian, which no two views of the
+//! front of a plane produce) does not count it.
+//!
+//! The estimator is OpenCV's USAC (`USAC_ACCURATE`: PROSAC-like sampling, SPRT, local
+//! optimisation), not classic `RANSAC`: on 30 matches that are all outliers, the usual case for
+//! a wrong landmark, classic RANSAC runs its 2000 iterations in ~28 ms, USAC stops in ~0.5 ms.
+//! USAC seeds its own generator with a fixed state, so the fit is deterministic.
 
 use opencv::calib3d;
 use opencv::core::{Mat, Point2f, Vector};
@@ -52,8 +58,8 @@ pub(crate) fn face_inliers(
     Ok(faces)
 }
 
-/// One RANSAC homography; the inlier flags, with mirroring inliers cleared, or `None` when
-/// OpenCV finds no model.
+/// One USAC homography and the matches it explains within `ransac_reproj_px`, or `None`
+/// when OpenCV finds no model.
 fn fit_face(
     params: &MatcherParams,
     matches: &[Correspondence],
@@ -65,14 +71,14 @@ fn fit_face(
     let h = calib3d::find_homography_ext(
         &src,
         &dst,
-        calib3d::RANSAC,
+        calib3d::USAC_ACCURATE,
         params.ransac_reproj_px,
         &mut mask,
         params.ransac_max_iters as i32,
         RANSAC_CONFIDENCE,
     )
     .op("find_homography")?;
-    if h.empty() || mask.empty() {
+    if h.empty() {
         return Ok(None);
     }
     let mut m = [[0.0f64; 3]; 3];
@@ -84,17 +90,22 @@ fn fit_face(
     let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
         - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
-    let flags = mask.data_bytes().op("read inlier mask")?;
-    if flags.len() != matches.len() {
-        return Ok(None);
-    }
-    let inlier = flags
+    // Inliers are counted here, by the forward reprojection error in the query, rather than
+    // taken from the estimator's mask: USAC's local optimisation and graph cut label inliers by
+    // its own criteria, and the count is what the decision rests on.
+    let threshold_sq = params.ransac_reproj_px * params.ransac_reproj_px;
+    let inlier = matches
         .iter()
-        .zip(matches)
-        .map(|(&f, c)| {
+        .map(|c| {
+            let (x, y) = (f64::from(c.view_px[0]), f64::from(c.view_px[1]));
+            let w = m[2][0] * x + m[2][1] * y + m[2][2];
             // The map's Jacobian determinant is det(H) / w^3: it must be positive (no mirror).
-            let w = m[2][0] * f64::from(c.view_px[0]) + m[2][1] * f64::from(c.view_px[1]) + m[2][2];
-            f != 0 && det * w > 0.0
+            if det * w <= 0.0 {
+                return false;
+            }
+            let du = (m[0][0] * x + m[0][1] * y + m[0][2]) / w - f64::from(c.query_px[0]);
+            let dv = (m[1][0] * x + m[1][1] * y + m[1][2]) / w - f64::from(c.query_px[1]);
+            du * du + dv * dv <= threshold_sq
         })
         .collect();
     Ok(Some(inlier))

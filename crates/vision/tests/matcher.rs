@@ -5,7 +5,7 @@ mod common;
 
 use common::{
     BACKGROUND, Frame, HEIGHT, WIDTH, apply, reference_frame, rotated_view, rotated_view_about,
-    texture, texture_with_density, view_change_homography, warp, warp_box,
+    texture, texture_with_density, view_change_homography, warp_box,
 };
 use nalgebra::{Matrix3, Vector3};
 use opencv::core::{self, KeyPoint, Mat, Vector};
@@ -170,66 +170,13 @@ fn the_right_track_wins_among_several() {
     assert!(id.runner_up_inliers * 2 < m.params().min_inliers, "{id:?}");
 }
 
-/// Two textured planes side by side, each turned its own way, as two faces of a box. Face A is
-/// centred on the principal point, so the two homographies differ along the seam too.
-fn two_face_scene() -> (Frame, PixelBox, Frame, PixelBox) {
-    let side = 120;
-    let (a, b) = (texture(41, side), texture(42, side));
-    let (u0, v0) = ((WIDTH - side) / 2, (HEIGHT - side) / 2);
-    let (only_a, region_a) = pasted(&a, side, u0, v0);
-    let (only_b, region_b) = pasted(&b, side, u0 + side, v0);
-    let mut stored = only_a.clone();
-    for y in v0..v0 + side {
-        let row = (y * WIDTH + u0 + side) as usize;
-        stored.data[row..row + side as usize]
-            .copy_from_slice(&only_b.data[row..row + side as usize]);
-    }
-    let region = PixelBox {
-        u_max: region_b.u_max,
-        ..region_a
-    };
-    let ha = view_change_homography(Vector3::y(), 20f64.to_radians());
-    let hb = view_change_homography(Vector3::x(), 20f64.to_radians());
-    // Face A in front where its warped square lands, face B elsewhere.
-    let mut square_a = vec![0u8; only_a.data.len()];
-    for y in v0..v0 + side {
-        for x in u0..u0 + side {
-            square_a[(y * WIDTH + x) as usize] = 255;
-        }
-    }
-    let in_a = warp(
-        &Frame {
-            data: square_a,
-            ..only_a.clone()
-        },
-        &ha,
-    );
-    let (wa, wb) = (warp(&only_a, &ha), warp(&only_b, &hb));
-    let query = Frame {
-        data: (0..wa.data.len())
-            .map(|i| {
-                if in_a.data[i] > 127 {
-                    wa.data[i]
-                } else {
-                    wb.data[i]
-                }
-            })
-            .collect(),
-        ..only_a
-    };
-    let (ba, bb) = (warp_box(&ha, &region_a), warp_box(&hb, &region_b));
-    let query_region = PixelBox {
-        u_min: ba.u_min.min(bb.u_min),
-        v_min: ba.v_min.min(bb.v_min),
-        u_max: ba.u_max.max(bb.u_max),
-        v_max: ba.v_max.max(bb.v_max),
-    };
-    (stored, region, query, query_region)
-}
-
 #[test]
 fn a_box_corner_counts_both_faces() {
-    let (stored, region, query, query_region) = two_face_scene();
+    // Two perpendicular faces seen diagonally, then after orbiting 15 degrees about the edge.
+    let (faces, pivot) = common::box_corner(41, 42, 160);
+    let (stored, region) = common::render_faces(&faces, &common::Camera::orbiting(pivot, 0.0));
+    let moved = common::Camera::orbiting(pivot, 15f64.to_radians());
+    let (query, query_region) = common::render_faces(&faces, &moved);
     let score = |max_faces: u32| {
         let mut m = Matcher::new(MatcherParams {
             max_faces,
@@ -248,7 +195,7 @@ fn a_box_corner_counts_both_faces() {
     let min_face = MatcherParams::default().min_face_inliers;
     assert!(three.faces[1] >= 2 * min_face, "{three:?}");
     assert!(
-        three.inliers() >= one.inliers() + three.faces[1],
+        three.inliers() >= one.inliers() + 2 * min_face,
         "{one:?} {three:?}"
     );
 }

@@ -217,3 +217,159 @@ pub fn rotated_view_about(
     let h = view_change_homography(axis, angle_deg.to_radians());
     (warp(&frame, &h), warp_box(&h, &region))
 }
+
+/// A textured planar face in the reference camera's frame (x right, y down, z forward):
+/// texture pixel (s, t) sits at `origin + s * e_s + t * e_t`.
+#[derive(Debug, Clone)]
+pub struct Face {
+    pub texture: Vec<u8>,
+    pub side: u32,
+    pub origin: Vector3<f64>,
+    pub e_s: Vector3<f64>,
+    pub e_t: Vector3<f64>,
+}
+
+/// A camera at `centre` whose axes, in the reference frame, are the columns of `rotation`.
+#[derive(Debug, Clone, Copy)]
+pub struct Camera {
+    pub rotation: Rotation3<f64>,
+    pub centre: Vector3<f64>,
+}
+
+impl Camera {
+    /// The reference camera rotated by `angle_rad` about the vertical (y) axis through `pivot`,
+    /// so that it keeps looking at `pivot`.
+    pub fn orbiting(pivot: Vector3<f64>, angle_rad: f64) -> Self {
+        let rotation = Rotation3::from_axis_angle(&Vector3::y_axis(), angle_rad);
+        Self {
+            rotation,
+            centre: pivot + rotation * (-pivot),
+        }
+    }
+}
+
+/// Homography from a face's texture pixels to the camera's image pixels:
+/// x ~ K Rᵀ [e_s  e_t  origin - centre] (s, t, 1)ᵀ.
+pub fn face_homography(face: &Face, camera: &Camera) -> Matrix3<f64> {
+    let r = camera.rotation.inverse();
+    let cols = Matrix3::from_columns(&[
+        r * face.e_s,
+        r * face.e_t,
+        r * (face.origin - camera.centre),
+    ]);
+    intrinsics() * cols
+}
+
+/// Renders the faces a camera sees (front side only; faces of a convex box do not overlap in
+/// the image) with OpenCV's warp, and the bounding box of what it drew.
+pub fn render_faces(faces: &[Face], camera: &Camera) -> (Frame, PixelBox) {
+    let n = (WIDTH * HEIGHT) as usize;
+    let mut data = vec![BACKGROUND; n];
+    let mut bounds = PixelBox {
+        u_min: f64::INFINITY,
+        v_min: f64::INFINITY,
+        u_max: f64::NEG_INFINITY,
+        v_max: f64::NEG_INFINITY,
+    };
+    for face in faces {
+        // With s right and t down, e_s x e_t points into the face (as x x y = z points ahead),
+        // so the front normal is e_t x e_s.
+        let normal = face.e_t.cross(&face.e_s);
+        let centre = face.origin + (face.e_s + face.e_t) * (f64::from(face.side) / 2.0);
+        if normal.dot(&(camera.centre - centre)) <= 0.0 {
+            continue; // seen from behind or edge-on
+        }
+        let h = face_homography(face, camera);
+        let tex = Frame {
+            width: face.side,
+            height: face.side,
+            data: face.texture.clone(),
+        };
+        let white = Frame {
+            data: vec![255; face.texture.len()],
+            ..tex.clone()
+        };
+        let warped = warp_to(&tex, &h);
+        let mask = warp_to(&white, &h);
+        for ((px, &m), &w) in data.iter_mut().zip(&mask.data).zip(&warped.data) {
+            if m > 127 {
+                *px = w;
+            }
+        }
+        let s = f64::from(face.side) - 0.5;
+        let tex_box = PixelBox {
+            u_min: -0.5,
+            v_min: -0.5,
+            u_max: s,
+            v_max: s,
+        };
+        let b = warp_box(&h, &tex_box);
+        bounds = PixelBox {
+            u_min: bounds.u_min.min(b.u_min),
+            v_min: bounds.v_min.min(b.v_min),
+            u_max: bounds.u_max.max(b.u_max),
+            v_max: bounds.v_max.max(b.v_max),
+        };
+    }
+    (
+        Frame {
+            width: WIDTH,
+            height: HEIGHT,
+            data,
+        },
+        bounds,
+    )
+}
+
+/// Warps `src` (any size) into a full test frame by `h`, black outside.
+fn warp_to(src: &Frame, h: &Matrix3<f64>) -> Frame {
+    let m = Mat::new_rows_cols_with_data(src.height as i32, src.width as i32, &src.data)
+        .expect("wrap source");
+    let rows: Vec<[f64; 3]> = (0..3).map(|r| [h[(r, 0)], h[(r, 1)], h[(r, 2)]]).collect();
+    let hm = Mat::from_slice_2d(&rows).expect("H as Mat");
+    let mut dst = Mat::default();
+    imgproc::warp_perspective(
+        &m,
+        &mut dst,
+        &hm,
+        Size::new(WIDTH as i32, HEIGHT as i32),
+        imgproc::INTER_LINEAR,
+        BORDER_CONSTANT,
+        Scalar::all(0.0),
+    )
+    .expect("warp_perspective");
+    Frame {
+        width: WIDTH,
+        height: HEIGHT,
+        data: dst.data_bytes().expect("warped bytes").to_vec(),
+    }
+}
+
+/// Two faces of a box, 4 m a side, meeting at a vertical edge 10 m straight ahead, each at 45
+/// degrees to the line of sight: the corner a camera sees when it looks at a box diagonally.
+pub fn box_corner(seed_a: u64, seed_b: u64, side: u32) -> (Vec<Face>, Vector3<f64>) {
+    let (edge_m, distance_m) = (4.0, 10.0);
+    let px = edge_m / f64::from(side);
+    let top = Vector3::new(0.0, -edge_m / 2.0, distance_m);
+    let down = Vector3::new(0.0, px, 0.0);
+    let left_back = Vector3::new(-1.0, 0.0, 1.0).normalize();
+    let right_back = Vector3::new(1.0, 0.0, 1.0).normalize();
+    let faces = vec![
+        // Face A runs from its far left edge towards the corner, so it faces the camera.
+        Face {
+            texture: texture(seed_a, side),
+            side,
+            origin: top + left_back * edge_m,
+            e_s: -left_back * px,
+            e_t: down,
+        },
+        Face {
+            texture: texture(seed_b, side),
+            side,
+            origin: top,
+            e_s: right_back * px,
+            e_t: down,
+        },
+    ];
+    (faces, Vector3::new(0.0, 0.0, distance_m))
+}
