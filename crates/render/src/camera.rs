@@ -38,9 +38,13 @@ impl Default for Intrinsics {
 
 impl Intrinsics {
     /// Square pixels, principal point at the image centre, `hfov_rad` across the width. A field
-    /// of view outside (0, π) gives a focal length that [`Self::validate`] rejects.
+    /// of view outside (0, π) has no focal length: it is NaN, which [`Self::validate`] rejects.
     pub fn from_fov(hfov_rad: f64, width_px: u32, height_px: u32) -> Self {
-        let fx_px = f64::from(width_px) / 2.0 / (hfov_rad / 2.0).tan();
+        let fx_px = if hfov_rad > 0.0 && hfov_rad < std::f64::consts::PI {
+            f64::from(width_px) / 2.0 / (hfov_rad / 2.0).tan()
+        } else {
+            f64::NAN
+        };
         Intrinsics {
             width_px,
             height_px,

@@ -1,4 +1,4 @@
-//! The renderer: depth-buffered rasterisation of planar faces, perspective-correct trilinear
+//! The renderer: depth-buffered rasterisation of planar faces, perspective-correct mip-mapped
 //! texturing through each face's image → texture homography, then exposure and sensor noise.
 //!
 //! Two passes over the frame. The first walks each visible face over the rows its projection
@@ -153,7 +153,8 @@ pub fn render(
 #[derive(Debug, Default)]
 pub struct Renderer {
     depth: Vec<f32>,
-    ids: Vec<u32>,
+    /// Which plan is nearest at each pixel (0: sky); 16 bits halve the buffer's traffic.
+    ids: Vec<u16>,
     row: Vec<f32>,
     noise: Vec<u8>,
 }
@@ -321,7 +322,8 @@ impl Renderer {
     }
 
     /// Renders `scene` from `pose`: for every pixel the nearest surface, its texture sampled
-    /// perspective-correctly and trilinearly (mip level from the pixel's footprint), the sky
+    /// perspective-correctly with mip-mapped bilinear filtering (level from the pixel's
+    /// footprint, blended between levels), the sky
     /// where nothing is hit; then `gain·I + offset + σ·n` rounded to 8 bits, with gain, offset
     /// and the noise field drawn from `seed` alone (the same seed, the same frame, byte for byte).
     pub fn render(
@@ -338,9 +340,7 @@ impl Renderer {
         sensor.validate()?;
         let (w, h) = (intrinsics.width_px as usize, intrinsics.height_px as usize);
         let view = View::new(intrinsics, pose);
-        self.depth.clear();
         self.depth.resize(w * h, 0.0);
-        self.ids.clear();
         self.ids.resize(w * h, 0);
 
         // Plan 0 is the sky: nothing drawn there.
@@ -349,10 +349,16 @@ impl Renderer {
             look: Look::Flat(scene.sky_dn as f32),
             object: None,
         }];
-        if let Some(ground) = ground_plan(scene, &view) {
-            let id = plans.len() as u32;
-            self.draw_ground(&ground.hinv, id, w, h);
-            plans.push(ground);
+        // The ground pass writes every pixel (ground or sky), so the buffers need no clearing.
+        match ground_plan(scene, &view) {
+            Some(ground) => {
+                self.draw_ground(&ground.hinv, 1, w, h);
+                plans.push(ground);
+            }
+            None => {
+                self.depth.fill(0.0);
+                self.ids.fill(0);
+            }
         }
         let mut tallies = vec![Tally::EMPTY; scene.boxes.len()];
         for (index, b) in scene.boxes.iter().enumerate() {
@@ -361,23 +367,26 @@ impl Renderer {
                 let Some((plan, poly)) = face_plan(&view, b, face, &plane, index) else {
                     continue;
                 };
-                let id = plans.len() as u32;
+                let Ok(id) = u16::try_from(plans.len()) else {
+                    return Err(RenderError::Invalid {
+                        field: "scene.boxes (faces in view)".into(),
+                        value: plans.len() as f64,
+                        expected: "at most 65535 faces in one frame",
+                    });
+                };
                 let row = [plan.hinv[(2, 0)], plan.hinv[(2, 1)], plan.hinv[(2, 2)]];
                 let (depth, ids) = (&mut self.depth, &mut self.ids);
-                let tally = &mut tallies[index];
+                let mut covered = 0;
                 spans(&poly, w, h, |j, i0, i1| {
-                    tally.footprint += (i1 - i0) as u32;
-                    draw_span(
-                        &mut depth[j * w..][..w],
-                        &mut ids[j * w..][..w],
-                        row,
-                        j,
-                        i0,
-                        i1,
-                        id,
-                    );
+                    covered += (i1 - i0) as u32;
+                    let (d, ids) = (&mut depth[j * w..][..w], &mut ids[j * w..][..w]);
+                    draw_span(d, ids, row, j, i0, i1, id);
                 });
-                plans.push(plan);
+                // A face that covers no pixel centre needs no plan (its id was written nowhere).
+                if covered > 0 {
+                    tallies[index].footprint += covered;
+                    plans.push(plan);
+                }
             }
         }
 
@@ -458,25 +467,19 @@ impl Renderer {
     }
 
     /// The ground is an unbounded plane: every pixel whose ray meets it nearer than
-    /// [`GROUND_FAR_M`] (W = 1/x is affine along a row, so rows wholly above the horizon are
-    /// skipped from their end points).
-    fn draw_ground(&mut self, hinv: &Matrix3<f64>, id: u32, w: usize, h: usize) {
+    /// [`GROUND_FAR_M`] is ground, every other one sky (W = 1/x is affine along a row).
+    fn draw_ground(&mut self, hinv: &Matrix3<f64>, id: u16, w: usize, h: usize) {
         let far = (1.0 / GROUND_FAR_M) as f32;
+        let a = hinv[(2, 0)] as f32;
         for j in 0..h {
-            let vc = j as f64 + 0.5;
-            let a = hinv[(2, 0)] as f32;
-            let c = (hinv[(2, 1)] * vc + hinv[(2, 2)]) as f32;
-            if a * 0.5 + c <= far && a * (w as f32 - 0.5) + c <= far {
-                continue;
-            }
+            let c = (hinv[(2, 1)] * (j as f64 + 0.5) + hinv[(2, 2)]) as f32;
             let depth = &mut self.depth[j * w..][..w];
             let ids = &mut self.ids[j * w..][..w];
             for (i, (d, id_px)) in depth.iter_mut().zip(ids.iter_mut()).enumerate() {
                 let inv = a * (i as f32 + 0.5) + c;
-                if inv > far && inv > *d {
-                    *d = inv;
-                    *id_px = id;
-                }
+                let ground = inv > far;
+                *d = if ground { inv } else { 0.0 };
+                *id_px = if ground { id } else { 0 };
             }
         }
     }
@@ -486,12 +489,12 @@ impl Renderer {
 #[inline]
 fn draw_span(
     depth: &mut [f32],
-    ids: &mut [u32],
+    ids: &mut [u16],
     row: [f64; 3],
     j: usize,
     i0: usize,
     i1: usize,
-    id: u32,
+    id: u16,
 ) {
     let a = row[0] as f32;
     let c = (row[1] * (j as f64 + 0.5) + row[2]) as f32;
@@ -609,9 +612,14 @@ fn shade_run(plan: &Plan, j: usize, i0: usize, out: &mut [f32]) {
     }
 }
 
-/// Perspective-correct trilinear texturing along a run. The level of detail is log2 of the
+/// Pixels per block of [`shade_textured`]: its coordinate loop has a fixed trip count, which
+/// the compiler turns into SIMD.
+const BLOCK: usize = 16;
+
+/// Perspective-correct mip-mapped texturing along a run. The level of detail is log2 of the
 /// longer of the two pixel-step vectors in texture space, `∂(s,t)/∂u` and `∂(s,t)/∂v`, taken
 /// from the homography's exact derivative at the pixel: `∂s/∂u = (h₀₀ − s·h₂₀)/W` and so on.
+/// Coordinates and levels are computed a block at a time (vectorised), then the texels fetched.
 #[inline(never)]
 fn shade_textured<const WRAP: bool>(
     hinv: &Matrix3<f64>,
@@ -628,23 +636,32 @@ fn shade_textured<const WRAP: bool>(
     let row = |r: usize| (hinv[(r, 1)] * vc + hinv[(r, 2)]) as f32;
     let (rs, rt, rw) = (row(0), row(1), row(2));
     let inv_period = [1.0 / period[0], 1.0 / period[1]];
-    for (k, o) in out.iter_mut().enumerate() {
-        let u = (i0 + k) as f32 + 0.5;
-        let big_w = h20 * u + rw;
-        let r = 1.0 / big_w;
-        let s = (h00 * u + rs) * r;
-        let t = (h10 * u + rt) * r;
-        let (su, tu) = ((h00 - s * h20) * r, (h10 - t * h20) * r);
-        let (sv, tv) = ((h01 - s * h21) * r, (h11 - t * h21) * r);
-        let rho2 = (su * su + tu * tu).max(sv * sv + tv * tv);
-        let lod = 0.5 * log2_approx(rho2);
-        *o = if WRAP {
-            let s = wrap_coordinate(s, period[0], inv_period[0]);
-            let t = wrap_coordinate(t, period[1], inv_period[1]);
-            tex.sample::<true>(s, t, lod)
-        } else {
-            tex.sample::<false>(s, t, lod)
-        };
+    let (mut s_block, mut t_block, mut lod_block) =
+        ([0.0f32; BLOCK], [0.0f32; BLOCK], [0.0f32; BLOCK]);
+    for (b, chunk) in out.chunks_mut(BLOCK).enumerate() {
+        let u0 = (i0 + b * BLOCK) as f32 + 0.5;
+        // Past the run's end the values are computed and ignored: a fixed count vectorises.
+        for k in 0..BLOCK {
+            let u = u0 + k as f32;
+            let r = 1.0 / (h20 * u + rw);
+            let s = (h00 * u + rs) * r;
+            let t = (h10 * u + rt) * r;
+            let (su, tu) = ((h00 - s * h20) * r, (h10 - t * h20) * r);
+            let (sv, tv) = ((h01 - s * h21) * r, (h11 - t * h21) * r);
+            let (along_u, along_v) = (su * su + tu * tu, sv * sv + tv * tv);
+            let rho2 = if along_u > along_v { along_u } else { along_v };
+            lod_block[k] = 0.5 * log2_approx(rho2);
+            if WRAP {
+                s_block[k] = wrap_coordinate(s, period[0], inv_period[0]);
+                t_block[k] = wrap_coordinate(t, period[1], inv_period[1]);
+            } else {
+                s_block[k] = s;
+                t_block[k] = t;
+            }
+        }
+        for (k, o) in chunk.iter_mut().enumerate() {
+            *o = tex.sample::<WRAP>(s_block[k], t_block[k], lod_block[k]);
+        }
     }
 }
 

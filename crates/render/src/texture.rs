@@ -1,4 +1,4 @@
-//! Grayscale textures with a box-filtered mip pyramid, and their trilinear sampling.
+//! Grayscale textures with a box-filtered mip pyramid, and their mip-mapped bilinear sampling.
 //!
 //! Texture coordinates `(s, t)` are in base-level texels, continuous: texel `(x, y)` covers
 //! `[x, x+1) × [y, y+1)` (centre at `+0.5`), s right, t down, as the image's u and v.
@@ -12,10 +12,24 @@ use crate::gray::GrayImage;
 /// Largest texture side accepted, texels.
 pub const MAX_TEXTURE_PX: u32 = 8192;
 
-/// One level of the pyramid with its scale from base-level coordinates.
-#[derive(Debug, PartialEq)]
+/// Bytes per side of a storage tile: 8×8 bytes is one 64-byte cache line.
+const TILE: usize = 8;
+/// Texels a tile advances by: tiles overlap by one column and one row, so every 2×2 bilinear
+/// footprint lies inside one tile.
+const STRIDE: usize = TILE - 1;
+
+/// One level of the pyramid, stored in overlapping 8×8 tiles of one cache line each: a
+/// bilinear sample reads one line whichever way the image row runs across the texture (with
+/// row-major storage, a row of the image running down a 1024² ground texture touched two lines
+/// per pixel, which doubled the frame time), and its four texels sit at `i, i+1, i+8, i+9`
+/// for `i = col[x + 1] + row[y + 1]` where `(x, y)` is the footprint's top-left texel. The
+/// tables start one texel before the level (index 0 is column −1, i.e. the last one) and
+/// tiles past the right and bottom edges hold the wrapped texels, so a tiled sample needs no
+/// edge logic; clamp-to-edge is done on the coordinate.
 pub(crate) struct Level {
-    pub(crate) image: GrayImage,
+    texels: Vec<u8>,
+    col: Vec<u32>,
+    row: Vec<u32>,
     w: i32,
     h: i32,
     /// Level texels per base texel along s and t, times 256 (fixed-point positions).
@@ -23,11 +37,86 @@ pub(crate) struct Level {
     sy256: f32,
 }
 
+impl Level {
+    fn new(image: &GrayImage, base_w: f32, base_h: f32) -> Level {
+        let (w, h) = (image.width as usize, image.height as usize);
+        let tiles_w = w.div_ceil(STRIDE);
+        let tiles_h = h.div_ceil(STRIDE);
+        let len = tiles_w * tiles_h * TILE * TILE;
+        // Start the tiles on a cache-line boundary: one tile, one line.
+        let mut texels: Vec<u8> = Vec::with_capacity(len + 63);
+        let offset = texels.as_ptr().align_offset(64).min(63);
+        texels.resize(offset + len, 0);
+        for tj in 0..tiles_h {
+            for ti in 0..tiles_w {
+                let tile = offset + (tj * tiles_w + ti) * TILE * TILE;
+                for dy in 0..TILE {
+                    let y = (tj * STRIDE + dy) % h;
+                    for dx in 0..TILE {
+                        let x = (ti * STRIDE + dx) % w;
+                        texels[tile + dy * TILE + dx] = image.data[y * w + x];
+                    }
+                }
+            }
+        }
+        // Entry k is texel k − 1, with −1 standing for the last one (the pair it starts is
+        // (last, first)).
+        let before = |k: usize, n: usize| if k == 0 { n - 1 } else { k - 1 };
+        let col = (0..=w)
+            .map(|k| {
+                let x = before(k, w);
+                (offset + (x / STRIDE) * TILE * TILE + x % STRIDE) as u32
+            })
+            .collect();
+        let row = (0..=h)
+            .map(|k| {
+                let y = before(k, h);
+                ((y / STRIDE) * tiles_w * TILE * TILE + (y % STRIDE) * TILE) as u32
+            })
+            .collect();
+        Level {
+            texels,
+            col,
+            row,
+            w: w as i32,
+            h: h as i32,
+            sx256: 256.0 * w as f32 / base_w,
+            sy256: 256.0 * h as f32 / base_h,
+        }
+    }
+
+    fn to_image(&self) -> GrayImage {
+        let (w, h) = (self.w as usize, self.h as usize);
+        let data = (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x, y)))
+            .map(|(x, y)| self.texels[(self.col[x + 1] + self.row[y + 1]) as usize])
+            .collect();
+        GrayImage {
+            width: w as u32,
+            height: h as u32,
+            data,
+        }
+    }
+}
+
+impl std::fmt::Debug for Level {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Level({}×{})", self.w, self.h)
+    }
+}
+
 /// A grayscale texture and its mip pyramid (each level the 2×2 box average of the one below,
 /// down to 1×1). Cloning shares the pixels.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct Texture {
     levels: Arc<[Level]>,
+}
+
+impl PartialEq for Texture {
+    /// Equal base images (the pyramid is a function of the base).
+    fn eq(&self, other: &Texture) -> bool {
+        Arc::ptr_eq(&self.levels, &other.levels) || self.base_image() == other.base_image()
+    }
 }
 
 impl Texture {
@@ -48,26 +137,15 @@ impl Texture {
             "must be ≤ 8192",
         )?;
         let (w0, h0) = (base.width as f32, base.height as f32);
-        let mut images = vec![base];
-        loop {
-            let last = images.last().expect("the base level is there");
-            if last.width == 1 && last.height == 1 {
-                break;
-            }
-            let next = downsample(last);
-            images.push(next);
+        let mut levels = vec![Level::new(&base, w0, h0)];
+        let mut last = base;
+        while last.width > 1 || last.height > 1 {
+            last = downsample(&last);
+            levels.push(Level::new(&last, w0, h0));
         }
-        let levels = images
-            .into_iter()
-            .map(|image| Level {
-                w: image.width as i32,
-                h: image.height as i32,
-                sx256: 256.0 * image.width as f32 / w0,
-                sy256: 256.0 * image.height as f32 / h0,
-                image,
-            })
-            .collect();
-        Ok(Texture { levels })
+        Ok(Texture {
+            levels: levels.into(),
+        })
     }
 
     /// A PNG file's texture (8-bit gray, gray+alpha, RGB or RGBA, converted to gray).
@@ -98,17 +176,17 @@ impl Texture {
 
     /// Base-level width, texels.
     pub fn width_px(&self) -> u32 {
-        self.levels[0].image.width
+        self.levels[0].w as u32
     }
 
     /// Base-level height, texels.
     pub fn height_px(&self) -> u32 {
-        self.levels[0].image.height
+        self.levels[0].h as u32
     }
 
-    /// The base level.
-    pub fn base(&self) -> &GrayImage {
-        &self.levels[0].image
+    /// The base level as an image (a copy).
+    pub fn base_image(&self) -> GrayImage {
+        self.levels[0].to_image()
     }
 
     /// Number of pyramid levels (the last is 1×1).
@@ -116,30 +194,37 @@ impl Texture {
         self.levels.len()
     }
 
-    /// Pyramid level `i` (0 = base), if there is one.
-    pub fn level(&self, i: usize) -> Option<&GrayImage> {
-        self.levels.get(i).map(|l| &l.image)
+    /// Pyramid level `i` (0 = base) as an image (a copy), if there is one.
+    pub fn level_image(&self, i: usize) -> Option<GrayImage> {
+        self.levels.get(i).map(Level::to_image)
     }
 
-    /// Trilinear sample at base-level coordinates `(s, t)` with level of detail `lod`
-    /// (log2 of the footprint in base texels; ≤ 0 is the base level). `WRAP` tiles the texture;
-    /// otherwise coordinates clamp to the edge texels. With `WRAP`, `s` and `t` must already
-    /// lie in `[0, width]` and `[0, height]` (see [`wrap_coordinate`]).
+    /// Mip-mapped sample at base-level coordinates `(s, t)` with level of detail `lod` (log2 of
+    /// the footprint in base texels; ≤ 0 is the base level): bilinear within a level, and
+    /// between two levels only across the middle half of each octave ("brilinear"): a level
+    /// alone serves the quarter octave either side of it. That halves the texel reads of plain
+    /// trilinear filtering and keeps its seamless transitions; the quarter octave sampled
+    /// sharper than the footprint (at most 2^¼ = 1.19 texels a pixel) does not alias visibly.
+    /// `WRAP` tiles the texture; otherwise coordinates clamp to the edge texels. With `WRAP`,
+    /// `s` and `t` must already lie in `[0, width]` and `[0, height]` (see [`wrap_coordinate`]).
     #[inline(always)]
     pub(crate) fn sample<const WRAP: bool>(&self, s: f32, t: f32, lod: f32) -> f32 {
-        let top = (self.levels.len() - 1) as f32;
+        let top = self.levels.len() - 1;
         if lod <= 0.0 || lod.is_nan() {
             return bilinear::<WRAP>(&self.levels[0], s, t);
         }
-        let lod = lod.min(top);
+        let lod = lod.min(top as f32);
         let l0 = lod as usize;
-        let frac = lod - l0 as f32;
-        let a = bilinear::<WRAP>(&self.levels[l0], s, t);
-        if l0 + 1 >= self.levels.len() || frac <= 0.0 {
-            return a;
+        let blend = 2.0 * (lod - l0 as f32) - 0.5;
+        if blend <= 0.0 || l0 == top {
+            return bilinear::<WRAP>(&self.levels[l0], s, t);
         }
+        if blend >= 1.0 {
+            return bilinear::<WRAP>(&self.levels[l0 + 1], s, t);
+        }
+        let a = bilinear::<WRAP>(&self.levels[l0], s, t);
         let b = bilinear::<WRAP>(&self.levels[l0 + 1], s, t);
-        a + (b - a) * frac
+        a + (b - a) * blend
     }
 }
 
@@ -165,38 +250,27 @@ fn round_i32(x: f32) -> i32 {
 /// texel, weights in 8 bits (a 1/256-texel position step is far below what the eye or SIFT sees).
 #[inline(always)]
 fn bilinear<const WRAP: bool>(l: &Level, s: f32, t: f32) -> f32 {
-    // Texel centres sit at +0.5: subtract half a texel (128/256) before splitting.
-    let x = round_i32(s * l.sx256 - 128.0);
-    let y = round_i32(t * l.sy256 - 128.0);
+    // Texel centres sit at +0.5: subtract half a texel (128/256) before splitting. Clamping
+    // to the edge texels' centres is clamp-to-edge; a wrapped (reduced) coordinate may sit up to
+    // half a texel beyond either edge, where the tables and tiles hold the wrapped neighbour.
+    // Either clamp also keeps a meaningless coordinate (non-finite, huge) inside the tables.
+    let (xr, yr) = if WRAP {
+        ((-256, l.w * 256 - 1), (-256, l.h * 256 - 1))
+    } else {
+        ((0, (l.w - 1) * 256), (0, (l.h - 1) * 256))
+    };
+    let x = round_i32(s * l.sx256 - 128.0).clamp(xr.0, xr.1);
+    let y = round_i32(t * l.sy256 - 128.0).clamp(yr.0, yr.1);
     let (fx, fy) = (x & 255, y & 255);
-    let (x0, x1) = neighbours::<WRAP>(x >> 8, l.w);
-    let (y0, y1) = neighbours::<WRAP>(y >> 8, l.h);
-    let data = &l.image.data;
-    let w = l.w as usize;
-    let (r0, r1) = (y0 * w, y1 * w);
-    let p00 = i32::from(data[r0 + x0]);
-    let p10 = i32::from(data[r0 + x1]);
-    let p01 = i32::from(data[r1 + x0]);
-    let p11 = i32::from(data[r1 + x1]);
+    let i = (l.col[((x >> 8) + 1) as usize] + l.row[((y >> 8) + 1) as usize]) as usize;
+    // One bounds check for the footprint: texels i, i+1 (this row) and i+8, i+9 (the next).
+    let q = &l.texels[i..i + TILE + 2];
+    let (p00, p10) = (i32::from(q[0]), i32::from(q[1]));
+    let (p01, p11) = (i32::from(q[TILE]), i32::from(q[TILE + 1]));
     // Top and bottom rows ×256, the result ×65536: at most 255·65536, well inside i32.
     let top = (p00 << 8) + (p10 - p00) * fx;
     let bottom = (p01 << 8) + (p11 - p01) * fx;
     ((top << 8) + (bottom - top) * fy) as f32 * (1.0 / 65536.0)
-}
-
-/// The two texel indices either side of a sample whose left texel is `i`, wrapped or clamped
-/// into `[0, n)`. Wrapped coordinates arrive reduced (`i ∈ [−1, n)`); the final clamp only
-/// keeps a meaningless coordinate (non-finite or huge) inside the level.
-#[inline(always)]
-fn neighbours<const WRAP: bool>(i: i32, n: i32) -> (usize, usize) {
-    let (a, b) = if WRAP {
-        let a = if i < 0 { i + n } else { i };
-        let b = if i + 1 >= n { i + 1 - n } else { i + 1 };
-        (a, b)
-    } else {
-        (i, i + 1)
-    };
-    (a.clamp(0, n - 1) as usize, b.clamp(0, n - 1) as usize)
 }
 
 /// The next pyramid level: 2×2 box average, rounding half up; an odd last row or column is
@@ -252,10 +326,11 @@ mod tests {
     fn pyramid_goes_down_to_one_texel_and_keeps_the_mean() {
         let t = Texture::from_image(GrayImage::filled(12, 5, 77)).unwrap();
         let sizes: Vec<_> = (0..t.level_count())
-            .map(|i| (t.level(i).unwrap().width, t.level(i).unwrap().height))
+            .map(|i| t.level_image(i).unwrap())
+            .map(|l| (l.width, l.height))
             .collect();
         assert_eq!(sizes, vec![(12, 5), (6, 3), (3, 2), (2, 1), (1, 1)]);
-        assert!(t.level(4).unwrap().data == vec![77]);
+        assert!(t.level_image(4).unwrap().data == vec![77]);
     }
 
     #[test]
@@ -263,10 +338,13 @@ mod tests {
         let t = Texture::from_image(ramp(8, 8)).unwrap();
         for (x, y) in [(0u32, 0u32), (3, 5), (7, 7)] {
             let v = t.sample::<false>(x as f32 + 0.5, y as f32 + 0.5, -1.0);
-            assert_eq!(v, f32::from(t.base().get(x, y).unwrap()));
+            assert_eq!(v, f32::from(t.base_image().get(x, y).unwrap()));
         }
         let mid = t.sample::<false>(2.0, 3.5, 0.0);
-        let (a, b) = (t.base().get(1, 3).unwrap(), t.base().get(2, 3).unwrap());
+        let (a, b) = (
+            t.base_image().get(1, 3).unwrap(),
+            t.base_image().get(2, 3).unwrap(),
+        );
         assert!((mid - (f32::from(a) + f32::from(b)) / 2.0).abs() < 1e-4);
     }
 
@@ -276,7 +354,10 @@ mod tests {
         let s = wrap_coordinate(-0.0001 + 8.0 * 3.0, 8.0, 1.0 / 8.0);
         assert!((0.0..=8.0).contains(&s));
         let edge = t.sample::<true>(8.0, 0.5, 0.0);
-        let (a, b) = (t.base().get(7, 0).unwrap(), t.base().get(0, 0).unwrap());
+        let (a, b) = (
+            t.base_image().get(7, 0).unwrap(),
+            t.base_image().get(0, 0).unwrap(),
+        );
         assert!((edge - (f32::from(a) + f32::from(b)) / 2.0).abs() < 1e-4);
     }
 
@@ -286,6 +367,15 @@ mod tests {
             assert!((log2_approx(x) - x.log2()).abs() < 0.008, "{x}");
         }
         assert!(log2_approx(0.0) < -100.0 && log2_approx(f32::INFINITY) > 100.0);
+    }
+
+    #[test]
+    fn tiled_storage_round_trips() {
+        for (w, h) in [(1, 1), (8, 8), (13, 7), (64, 3)] {
+            let image = ramp(w, h);
+            let t = Texture::from_image(image.clone()).unwrap();
+            assert_eq!(t.base_image(), image);
+        }
     }
 
     #[test]
@@ -304,8 +394,11 @@ mod tests {
         ] {
             assert_eq!(round_i32(x), x.round_ties_even() as i32, "{x}");
         }
-        // Out of range it is meaningless but neither panics nor escapes the clamps.
-        let _ = neighbours::<true>(round_i32(f32::NAN) >> 8, 7);
-        assert!(neighbours::<false>(round_i32(1e30) >> 8, 7).0 < 7);
+        // Out of range it is meaningless, but sampling neither panics nor reads outside.
+        let t = Texture::from_image(ramp(7, 5)).unwrap();
+        for x in [f32::NAN, f32::INFINITY, -1e30, 1e30, 5e6] {
+            let v = t.sample::<true>(x, x, 0.0) + t.sample::<false>(x, -x, 2.5);
+            assert!(v.is_finite());
+        }
     }
 }
