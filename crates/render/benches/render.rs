@@ -20,10 +20,6 @@ const WORLD_SEED: u64 = 7;
 
 fn scene() -> Scene {
     let mut scene = Scene::new(WORLD_SEED, 0.0).expect("ground texture");
-        let px: u32 = px.parse().unwrap();
-        scene.ground_texture = Some(sightline_render::Texture::procedural(99, 0, px).unwrap());
-        scene.ground_m_per_texel = 51.2 / px as f64;
-    }
     let spots = [
         (40.0, -14.0, 0.2),
         (55.0, 9.0, -0.4),
