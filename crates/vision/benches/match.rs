@@ -108,12 +108,14 @@ fn main() {
     }
     bench_case("defaults", &defaults, 250, 4, false);
     bench_case("defaults", &defaults, 250, 1, true);
-    let small = MatcherParams {
-        max_region_px: 96,
-        max_keypoints: 100,
-        ..defaults.clone()
-    };
-    bench_case("96 px, 100 kp", &small, 250, 4, true);
+    for (px, kp) in [(96, 100), (112, 112), (128, 128)] {
+        let p = MatcherParams {
+            max_region_px: px,
+            max_keypoints: kp,
+            ..defaults.clone()
+        };
+        bench_case(&format!("{px} px, {kp} kp"), &p, 250, 4, true);
+    }
     let large = MatcherParams {
         max_region_px: 160,
         max_keypoints: 250,

@@ -675,3 +675,11 @@ fn an_empty_store_or_query_gives_no_match() {
     assert_eq!(id.best, None);
     assert_eq!(id.scores[0].inliers, 0);
 }
+
+#[test]
+fn the_matcher_and_store_can_move_to_another_thread() {
+    fn send<T: Send>() {}
+    send::<Matcher>();
+    send::<ViewStore>();
+    send::<VisionError>();
+}
