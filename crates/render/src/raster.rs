@@ -17,7 +17,7 @@ use crate::camera::{CameraPose, Intrinsics};
 use crate::error::{RenderError, check};
 use crate::gray::GrayImage;
 use crate::scene::{BoxObject, Face, FacePlane, Scene};
-use crate::texture::{Texture, log2_approx, wrap_coordinate};
+use crate::texture::{Tap, Texture, log2_approx, wrap_coordinate};
 
 /// Faces are clipped at this distance along the optical axis, metres.
 pub const NEAR_M: f64 = 0.05;
@@ -157,6 +157,7 @@ pub struct Renderer {
     ids: Vec<u16>,
     row: Vec<f32>,
     noise: Vec<u8>,
+    deviates: Vec<f32>,
 }
 
 /// How a face looks.
@@ -396,6 +397,7 @@ impl Renderer {
         let mut image = GrayImage::filled(w as u32, h as u32, 0);
         self.row.resize(w, 0.0);
         self.noise.resize(2 * w, 0);
+        self.deviates.resize(w, 0.0);
         let table = crate::noise::table();
         let mask = (1u16 << crate::noise::TABLE_BITS) - 1;
         let (g, o, sigma) = (gain as f32, offset_dn as f32, sensor.noise_sigma_dn as f32);
@@ -405,7 +407,11 @@ impl Renderer {
             let mut i = 0;
             while i < w {
                 let id = ids[i];
+                // Runs are long (a face's span): compare eight ids at a time first.
                 let mut k = i + 1;
+                while k + 8 <= w && ids[k..k + 8] == [id; 8] {
+                    k += 8;
+                }
                 while k < w && ids[k] == id {
                     k += 1;
                 }
@@ -423,13 +429,13 @@ impl Renderer {
             }
             let out = &mut image.data[j * w..][..w];
             if sigma > 0.0 {
+                // The table lookups apart from the arithmetic, which then vectorises.
                 rng.fill_bytes(&mut self.noise);
-                for ((px, radiance), n) in out
-                    .iter_mut()
-                    .zip(row.iter())
-                    .zip(self.noise.chunks_exact(2))
-                {
-                    let z = table[usize::from(u16::from_le_bytes([n[0], n[1]]) & mask)];
+                let deviates = &mut self.deviates[..w];
+                for (z, n) in deviates.iter_mut().zip(self.noise.chunks_exact(2)) {
+                    *z = table[usize::from(u16::from_le_bytes([n[0], n[1]]) & mask)];
+                }
+                for ((px, radiance), z) in out.iter_mut().zip(row.iter()).zip(deviates.iter()) {
                     *px = quantise(g * radiance + o + sigma * z);
                 }
             } else {
@@ -476,7 +482,8 @@ impl Renderer {
             let depth = &mut self.depth[j * w..][..w];
             let ids = &mut self.ids[j * w..][..w];
             for (i, (d, id_px)) in depth.iter_mut().zip(ids.iter_mut()).enumerate() {
-                let inv = a * (i as f32 + 0.5) + c;
+                // Through i32: a 64-bit integer to float conversion does not vectorise.
+                let inv = a * (i as i32 as f32 + 0.5) + c;
                 let ground = inv > far;
                 *d = if ground { inv } else { 0.0 };
                 *id_px = if ground { id } else { 0 };
@@ -499,7 +506,7 @@ fn draw_span(
     let a = row[0] as f32;
     let c = (row[1] * (j as f64 + 0.5) + row[2]) as f32;
     for i in i0..i1 {
-        let inv = a * (i as f32 + 0.5) + c;
+        let inv = a * (i as i32 as f32 + 0.5) + c;
         if inv > depth[i] {
             depth[i] = inv;
             ids[i] = id;
@@ -638,6 +645,8 @@ fn shade_textured<const WRAP: bool>(
     let inv_period = [1.0 / period[0], 1.0 / period[1]];
     let (mut s_block, mut t_block, mut lod_block) =
         ([0.0f32; BLOCK], [0.0f32; BLOCK], [0.0f32; BLOCK]);
+    let (mut tap_a, mut tap_b) = ([Tap::default(); BLOCK], [Tap::default(); BLOCK]);
+    let mut blend_block = [0.0f32; BLOCK];
     for (b, chunk) in out.chunks_mut(BLOCK).enumerate() {
         let u0 = (i0 + b * BLOCK) as f32 + 0.5;
         // Past the run's end the values are computed and ignored: a fixed count vectorises.
@@ -659,14 +668,56 @@ fn shade_textured<const WRAP: bool>(
                 t_block[k] = t;
             }
         }
+        // Footprints first, texels second: the second loop's loads depend on nothing but the
+        // first loop's indices, so many of them are in flight at once (on a large ground
+        // texture they miss the L1 cache).
+        for k in 0..chunk.len() {
+            let (level, blend) = tex.levels_for(lod_block[k]);
+            let a = tex.tap::<WRAP>(level, s_block[k], t_block[k]);
+            tap_a[k] = a;
+            tap_b[k] = if blend > 0.0 {
+                tex.tap::<WRAP>(level + 1, s_block[k], t_block[k])
+            } else {
+                a
+            };
+            blend_block[k] = blend;
+        }
         for (k, o) in chunk.iter_mut().enumerate() {
-            *o = tex.sample::<WRAP>(s_block[k], t_block[k], lod_block[k]);
+            let a = tex.fetch(tap_a[k]);
+            *o = if blend_block[k] > 0.0 {
+                a + (tex.fetch(tap_b[k]) - a) * blend_block[k]
+            } else {
+                a
+            };
         }
     }
 }
 
-/// Round half up and saturate to 0–255 (`as` saturates and maps NaN to 0).
+/// Round to the nearest integer (ties to even) and saturate to 0–255; NaN gives 0. The
+/// float-add rounding vectorises where a saturating `as` does not.
 #[inline(always)]
 fn quantise(x: f32) -> u8 {
-    (x + 0.5) as u8
+    (x.clamp(0.0, 255.0) + 12_582_912.0).to_bits() as u8
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantise_rounds_and_saturates() {
+        let cases = [
+            (-3.0, 0),
+            (0.0, 0),
+            (0.49, 0),
+            (0.51, 1),
+            (127.4, 127),
+            (254.6, 255),
+            (300.0, 255),
+            (f32::NAN, 0),
+        ];
+        for (x, want) in cases {
+            assert_eq!(quantise(x), want, "{x}");
+        }
+    }
 }

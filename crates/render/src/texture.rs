@@ -18,16 +18,22 @@ const TILE: usize = 8;
 /// footprint lies inside one tile.
 const STRIDE: usize = TILE - 1;
 
-/// One level of the pyramid, stored in overlapping 8×8 tiles of one cache line each: a
-/// bilinear sample reads one line whichever way the image row runs across the texture (with
+/// The pyramid's texels, every level stored in overlapping 8×8 tiles of one cache line each:
+/// a bilinear sample reads one line whichever way the image row runs across the texture (with
 /// row-major storage, a row of the image running down a 1024² ground texture touched two lines
-/// per pixel, which doubled the frame time), and its four texels sit at `i, i+1, i+8, i+9`
-/// for `i = col[x + 1] + row[y + 1]` where `(x, y)` is the footprint's top-left texel. The
-/// tables start one texel before the level (index 0 is column −1, i.e. the last one) and
-/// tiles past the right and bottom edges hold the wrapped texels, so a tiled sample needs no
-/// edge logic; clamp-to-edge is done on the coordinate.
-pub(crate) struct Level {
+/// per pixel, which doubled the frame time). All levels share one buffer, so a [`Tap`] is a
+/// plain index.
+struct Pyramid {
     texels: Vec<u8>,
+    levels: Vec<Level>,
+}
+
+/// Where one level's texels are: the four texels of the footprint whose top-left texel is
+/// `(x, y)` sit at `i, i+1, i+8, i+9` for `i = col[x + 1] + row[y + 1]`. The tables start one
+/// texel before the level (entry 0 is column −1, i.e. the last one) and tiles past the right and
+/// bottom edges hold the wrapped texels, so a tiled sample needs no edge logic; clamp-to-edge is
+/// done on the coordinate.
+struct Level {
     col: Vec<u32>,
     row: Vec<u32>,
     w: i32,
@@ -37,59 +43,84 @@ pub(crate) struct Level {
     sy256: f32,
 }
 
-impl Level {
-    fn new(image: &GrayImage, base_w: f32, base_h: f32) -> Level {
-        let (w, h) = (image.width as usize, image.height as usize);
-        let tiles_w = w.div_ceil(STRIDE);
-        let tiles_h = h.div_ceil(STRIDE);
-        let len = tiles_w * tiles_h * TILE * TILE;
+/// One bilinear footprint: the index of its top-left texel and the 8-bit weights of its right
+/// and lower neighbours.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Tap {
+    index: u32,
+    fx: i32,
+    fy: i32,
+}
+
+impl Pyramid {
+    fn new(images: &[GrayImage]) -> Pyramid {
+        let tiles = |img: &GrayImage| {
+            (
+                (img.width as usize).div_ceil(STRIDE),
+                (img.height as usize).div_ceil(STRIDE),
+            )
+        };
+        let len: usize = images
+            .iter()
+            .map(|img| {
+                let (tw, th) = tiles(img);
+                tw * th * TILE * TILE
+            })
+            .sum();
         // Start the tiles on a cache-line boundary: one tile, one line.
         let mut texels: Vec<u8> = Vec::with_capacity(len + 63);
-        let offset = texels.as_ptr().align_offset(64).min(63);
-        texels.resize(offset + len, 0);
-        for tj in 0..tiles_h {
-            for ti in 0..tiles_w {
-                let tile = offset + (tj * tiles_w + ti) * TILE * TILE;
-                for dy in 0..TILE {
-                    let y = (tj * STRIDE + dy) % h;
-                    for dx in 0..TILE {
-                        let x = (ti * STRIDE + dx) % w;
-                        texels[tile + dy * TILE + dx] = image.data[y * w + x];
+        let mut start = texels.as_ptr().align_offset(64).min(63);
+        texels.resize(start + len, 0);
+        let (base_w, base_h) = (images[0].width as f32, images[0].height as f32);
+        let mut levels = Vec::with_capacity(images.len());
+        for image in images {
+            let (w, h) = (image.width as usize, image.height as usize);
+            let (tiles_w, tiles_h) = tiles(image);
+            for tj in 0..tiles_h {
+                for ti in 0..tiles_w {
+                    let tile = start + (tj * tiles_w + ti) * TILE * TILE;
+                    for dy in 0..TILE {
+                        let y = (tj * STRIDE + dy) % h;
+                        for dx in 0..TILE {
+                            let x = (ti * STRIDE + dx) % w;
+                            texels[tile + dy * TILE + dx] = image.data[y * w + x];
+                        }
                     }
                 }
             }
+            // Entry k is texel k − 1, with −1 standing for the last one (the pair it starts
+            // is (last, first)).
+            let before = |k: usize, n: usize| if k == 0 { n - 1 } else { k - 1 };
+            let col = (0..=w)
+                .map(|k| {
+                    let x = before(k, w);
+                    (start + (x / STRIDE) * TILE * TILE + x % STRIDE) as u32
+                })
+                .collect();
+            let row = (0..=h)
+                .map(|k| {
+                    let y = before(k, h);
+                    ((y / STRIDE) * tiles_w * TILE * TILE + (y % STRIDE) * TILE) as u32
+                })
+                .collect();
+            levels.push(Level {
+                col,
+                row,
+                w: w as i32,
+                h: h as i32,
+                sx256: 256.0 * w as f32 / base_w,
+                sy256: 256.0 * h as f32 / base_h,
+            });
+            start += tiles_w * tiles_h * TILE * TILE;
         }
-        // Entry k is texel k − 1, with −1 standing for the last one (the pair it starts is
-        // (last, first)).
-        let before = |k: usize, n: usize| if k == 0 { n - 1 } else { k - 1 };
-        let col = (0..=w)
-            .map(|k| {
-                let x = before(k, w);
-                (offset + (x / STRIDE) * TILE * TILE + x % STRIDE) as u32
-            })
-            .collect();
-        let row = (0..=h)
-            .map(|k| {
-                let y = before(k, h);
-                ((y / STRIDE) * tiles_w * TILE * TILE + (y % STRIDE) * TILE) as u32
-            })
-            .collect();
-        Level {
-            texels,
-            col,
-            row,
-            w: w as i32,
-            h: h as i32,
-            sx256: 256.0 * w as f32 / base_w,
-            sy256: 256.0 * h as f32 / base_h,
-        }
+        Pyramid { texels, levels }
     }
 
-    fn to_image(&self) -> GrayImage {
-        let (w, h) = (self.w as usize, self.h as usize);
+    fn level_image(&self, level: &Level) -> GrayImage {
+        let (w, h) = (level.w as usize, level.h as usize);
         let data = (0..h)
             .flat_map(|y| (0..w).map(move |x| (x, y)))
-            .map(|(x, y)| self.texels[(self.col[x + 1] + self.row[y + 1]) as usize])
+            .map(|(x, y)| self.texels[(level.col[x + 1] + level.row[y + 1]) as usize])
             .collect();
         GrayImage {
             width: w as u32,
@@ -99,23 +130,29 @@ impl Level {
     }
 }
 
-impl std::fmt::Debug for Level {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Level({}×{})", self.w, self.h)
-    }
-}
-
 /// A grayscale texture and its mip pyramid (each level the 2×2 box average of the one below,
 /// down to 1×1). Cloning shares the pixels.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct Texture {
-    levels: Arc<[Level]>,
+    pyramid: Arc<Pyramid>,
+}
+
+impl std::fmt::Debug for Texture {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "Texture({}×{}, {} levels)",
+            self.width_px(),
+            self.height_px(),
+            self.level_count()
+        )
+    }
 }
 
 impl PartialEq for Texture {
     /// Equal base images (the pyramid is a function of the base).
     fn eq(&self, other: &Texture) -> bool {
-        Arc::ptr_eq(&self.levels, &other.levels) || self.base_image() == other.base_image()
+        Arc::ptr_eq(&self.pyramid, &other.pyramid) || self.base_image() == other.base_image()
     }
 }
 
@@ -136,15 +173,13 @@ impl Texture {
             f64::from(base.height) <= max,
             "must be ≤ 8192",
         )?;
-        let (w0, h0) = (base.width as f32, base.height as f32);
-        let mut levels = vec![Level::new(&base, w0, h0)];
-        let mut last = base;
-        while last.width > 1 || last.height > 1 {
-            last = downsample(&last);
-            levels.push(Level::new(&last, w0, h0));
+        let mut images = vec![base];
+        while let Some(last) = images.last().filter(|l| l.width > 1 || l.height > 1) {
+            let next = downsample(last);
+            images.push(next);
         }
         Ok(Texture {
-            levels: levels.into(),
+            pyramid: Arc::new(Pyramid::new(&images)),
         })
     }
 
@@ -176,55 +211,108 @@ impl Texture {
 
     /// Base-level width, texels.
     pub fn width_px(&self) -> u32 {
-        self.levels[0].w as u32
+        self.pyramid.levels[0].w as u32
     }
 
     /// Base-level height, texels.
     pub fn height_px(&self) -> u32 {
-        self.levels[0].h as u32
+        self.pyramid.levels[0].h as u32
     }
 
     /// The base level as an image (a copy).
     pub fn base_image(&self) -> GrayImage {
-        self.levels[0].to_image()
+        self.pyramid.level_image(&self.pyramid.levels[0])
     }
 
     /// Number of pyramid levels (the last is 1×1).
     pub fn level_count(&self) -> usize {
-        self.levels.len()
+        self.pyramid.levels.len()
     }
 
     /// Pyramid level `i` (0 = base) as an image (a copy), if there is one.
     pub fn level_image(&self, i: usize) -> Option<GrayImage> {
-        self.levels.get(i).map(Level::to_image)
+        let p = &self.pyramid;
+        p.levels.get(i).map(|l| p.level_image(l))
     }
 
-    /// Mip-mapped sample at base-level coordinates `(s, t)` with level of detail `lod` (log2 of
-    /// the footprint in base texels; ≤ 0 is the base level): bilinear within a level, and
-    /// between two levels only across the middle half of each octave ("brilinear"): a level
-    /// alone serves the quarter octave either side of it. That halves the texel reads of plain
-    /// trilinear filtering and keeps its seamless transitions; the quarter octave sampled
-    /// sharper than the footprint (at most 2^¼ = 1.19 texels a pixel) does not alias visibly.
-    /// `WRAP` tiles the texture; otherwise coordinates clamp to the edge texels. With `WRAP`,
-    /// `s` and `t` must already lie in `[0, width]` and `[0, height]` (see [`wrap_coordinate`]).
+    /// The levels to sample for level of detail `lod` (log2 of the footprint in base texels;
+    /// ≤ 0 is the base level): `(l, 0)` for level `l` alone, `(l, b)` with `0 < b < 1` for
+    /// level `l` blended with `l + 1` by `b`. The blend spans only the middle half of each
+    /// octave ("brilinear"); a level alone serves the quarter octave either side of it. That
+    /// halves the texel reads of plain trilinear filtering and keeps its seamless transitions;
+    /// the quarter octave sampled sharper than the footprint (at most 2^¼ = 1.19 texels a
+    /// pixel) does not alias visibly.
     #[inline(always)]
-    pub(crate) fn sample<const WRAP: bool>(&self, s: f32, t: f32, lod: f32) -> f32 {
-        let top = self.levels.len() - 1;
+    pub(crate) fn levels_for(&self, lod: f32) -> (usize, f32) {
+        let top = self.pyramid.levels.len() - 1;
         if lod <= 0.0 || lod.is_nan() {
-            return bilinear::<WRAP>(&self.levels[0], s, t);
+            return (0, 0.0);
         }
         let lod = lod.min(top as f32);
         let l0 = lod as usize;
         let blend = 2.0 * (lod - l0 as f32) - 0.5;
         if blend <= 0.0 || l0 == top {
-            return bilinear::<WRAP>(&self.levels[l0], s, t);
+            (l0, 0.0)
+        } else if blend >= 1.0 {
+            (l0 + 1, 0.0)
+        } else {
+            (l0, blend)
         }
-        if blend >= 1.0 {
-            return bilinear::<WRAP>(&self.levels[l0 + 1], s, t);
+    }
+
+    /// The bilinear footprint of base-level coordinates `(s, t)` on `level` (which must exist),
+    /// in fixed point: positions in 1/256 texel, weights in 8 bits (a 1/256-texel step is far
+    /// below what the eye or SIFT sees). `WRAP` tiles the texture; otherwise coordinates clamp
+    /// to the edge texels. With `WRAP`, `s` and `t` must already lie in `[0, width]` and
+    /// `[0, height]` (see [`wrap_coordinate`]).
+    #[inline(always)]
+    pub(crate) fn tap<const WRAP: bool>(&self, level: usize, s: f32, t: f32) -> Tap {
+        let l = &self.pyramid.levels[level];
+        // Texel centres sit at +0.5: subtract half a texel (128/256) before splitting.
+        // Clamping to the edge texels' centres is clamp-to-edge; a wrapped (reduced) coordinate
+        // may sit up to half a texel beyond either edge, where the tables and tiles hold the
+        // wrapped neighbour. Either clamp also keeps a meaningless coordinate (non-finite,
+        // huge) inside the tables.
+        let (xr, yr) = if WRAP {
+            ((-256, l.w * 256 - 1), (-256, l.h * 256 - 1))
+        } else {
+            ((0, (l.w - 1) * 256), (0, (l.h - 1) * 256))
+        };
+        let x = round_i32(s * l.sx256 - 128.0).clamp(xr.0, xr.1);
+        let y = round_i32(t * l.sy256 - 128.0).clamp(yr.0, yr.1);
+        Tap {
+            index: l.col[((x >> 8) + 1) as usize] + l.row[((y >> 8) + 1) as usize],
+            fx: x & 255,
+            fy: y & 255,
         }
-        let a = bilinear::<WRAP>(&self.levels[l0], s, t);
-        let b = bilinear::<WRAP>(&self.levels[l0 + 1], s, t);
-        a + (b - a) * blend
+    }
+
+    /// The bilinear value of a footprint.
+    #[inline(always)]
+    pub(crate) fn fetch(&self, tap: Tap) -> f32 {
+        let i = tap.index as usize;
+        // One bounds check: texels i, i+1 (this row) and i+8, i+9 (the next).
+        let q = &self.pyramid.texels[i..i + TILE + 2];
+        let (p00, p10) = (i32::from(q[0]), i32::from(q[1]));
+        let (p01, p11) = (i32::from(q[TILE]), i32::from(q[TILE + 1]));
+        // Top and bottom rows ×256, the result ×65536: at most 255·65536, well inside i32.
+        let top = (p00 << 8) + (p10 - p00) * tap.fx;
+        let bottom = (p01 << 8) + (p11 - p01) * tap.fx;
+        ((top << 8) + (bottom - top) * tap.fy) as f32 * (1.0 / 65536.0)
+    }
+
+    /// Mip-mapped bilinear sample at `(s, t)` for level of detail `lod` (see
+    /// [`Self::levels_for`] and [`Self::tap`]).
+    #[cfg_attr(not(test), allow(dead_code))]
+    pub(crate) fn sample<const WRAP: bool>(&self, s: f32, t: f32, lod: f32) -> f32 {
+        let (level, blend) = self.levels_for(lod);
+        let a = self.fetch(self.tap::<WRAP>(level, s, t));
+        if blend > 0.0 {
+            let b = self.fetch(self.tap::<WRAP>(level + 1, s, t));
+            a + (b - a) * blend
+        } else {
+            a
+        }
     }
 }
 
@@ -244,33 +332,6 @@ const ROUND_MAGIC: f32 = 12_582_912.0;
 #[inline(always)]
 fn round_i32(x: f32) -> i32 {
     ((x + ROUND_MAGIC).to_bits() as i32).wrapping_sub(0x4B40_0000)
-}
-
-/// Bilinear sample of one level at base-level coordinates, in fixed point: positions in 1/256
-/// texel, weights in 8 bits (a 1/256-texel position step is far below what the eye or SIFT sees).
-#[inline(always)]
-fn bilinear<const WRAP: bool>(l: &Level, s: f32, t: f32) -> f32 {
-    // Texel centres sit at +0.5: subtract half a texel (128/256) before splitting. Clamping
-    // to the edge texels' centres is clamp-to-edge; a wrapped (reduced) coordinate may sit up to
-    // half a texel beyond either edge, where the tables and tiles hold the wrapped neighbour.
-    // Either clamp also keeps a meaningless coordinate (non-finite, huge) inside the tables.
-    let (xr, yr) = if WRAP {
-        ((-256, l.w * 256 - 1), (-256, l.h * 256 - 1))
-    } else {
-        ((0, (l.w - 1) * 256), (0, (l.h - 1) * 256))
-    };
-    let x = round_i32(s * l.sx256 - 128.0).clamp(xr.0, xr.1);
-    let y = round_i32(t * l.sy256 - 128.0).clamp(yr.0, yr.1);
-    let (fx, fy) = (x & 255, y & 255);
-    let i = (l.col[((x >> 8) + 1) as usize] + l.row[((y >> 8) + 1) as usize]) as usize;
-    // One bounds check for the footprint: texels i, i+1 (this row) and i+8, i+9 (the next).
-    let q = &l.texels[i..i + TILE + 2];
-    let (p00, p10) = (i32::from(q[0]), i32::from(q[1]));
-    let (p01, p11) = (i32::from(q[TILE]), i32::from(q[TILE + 1]));
-    // Top and bottom rows ×256, the result ×65536: at most 255·65536, well inside i32.
-    let top = (p00 << 8) + (p10 - p00) * fx;
-    let bottom = (p01 << 8) + (p11 - p01) * fx;
-    ((top << 8) + (bottom - top) * fy) as f32 * (1.0 / 65536.0)
 }
 
 /// The next pyramid level: 2×2 box average, rounding half up; an odd last row or column is
