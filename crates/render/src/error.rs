@@ -37,7 +37,10 @@ pub enum RenderError {
         path: PathBuf,
     },
     /// A PNG whose pixel format we do not read (16-bit or floating-point samples).
-    #[error("{}: unsupported PNG pixel format {color}: 8-bit gray, gray+alpha, RGB or RGBA only", path.display())]
+    #[error(
+        "{}: unsupported PNG pixel format {color}: 8-bit gray, gray+alpha, RGB or RGBA only",
+        path.display()
+    )]
     UnsupportedPng {
         /// The file.
         path: PathBuf,

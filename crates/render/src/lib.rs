@@ -9,7 +9,8 @@
 //! ```no_run
 //! use sightline_render::*;
 //! let mut scene = Scene::new(7, 0.0)?;
-//! scene.boxes.push(BoxObject::landmark(7, 1, [30.0, 0.0, 0.0].into(), [8.0, 8.0, 10.0], 0.3, 512)?);
+//! let base = [30.0, 0.0, 0.0].into();
+//! scene.boxes.push(BoxObject::landmark(7, 1, base, [8.0, 8.0, 10.0], 0.3, 512)?);
 //! let pose = CameraPose::look_at([0.0, 0.0, 12.0].into(), [30.0, 0.0, 5.0].into());
 //! let frame = render(&scene, &Intrinsics::default(), &pose, &SensorParams::default(), 1)?;
 //! frame.image.save_png("frame.png")?;

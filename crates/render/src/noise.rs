@@ -1,13 +1,13 @@
 //! Gaussian sensor noise from a lookup table.
 //!
 //! A frame needs one normal deviate per pixel (307,200 at 640×480). Drawing them with
-//! `rand_distr`'s ziggurat from ChaCha8 costs about 1.5 ms a frame, a third of the renderer's
-//! budget (the bench measures both); a table lookup per pixel costs a fifth of that. The table
-//! splits N(0, 1) into 4096 equally likely bins and stores each bin's conditional mean, scaled
-//! so the table's variance is exactly 1. A uniform 12-bit index then gives a deviate whose
-//! distribution function matches the normal's at every bin edge; what is lost is the spread
-//! inside a bin (nothing at 1-DN output quantisation) and the tail beyond ±3.5σ, which folds
-//! into the outermost bins.
+//! `rand_distr`'s ziggurat from ChaCha8 costs 1.7 ms a frame, a third of the renderer's 5 ms
+//! budget; 16 random bits and a table lookup per pixel cost 0.4 ms (the bench measures both).
+//! The table splits N(0, 1) into 4096 equally likely bins and stores each bin's conditional
+//! mean, scaled so the table's variance is exactly 1. A uniform 12-bit index then gives a
+//! deviate whose distribution function matches the normal's at every bin edge; what is lost is
+//! the spread inside a bin (nothing at 1-DN output quantisation) and the tail beyond ±3.5σ,
+//! which folds into the outermost bins.
 
 use std::sync::OnceLock;
 

@@ -324,9 +324,9 @@ impl Renderer {
 
     /// Renders `scene` from `pose`: for every pixel the nearest surface, its texture sampled
     /// perspective-correctly with mip-mapped bilinear filtering (level from the pixel's
-    /// footprint, blended between levels), the sky
-    /// where nothing is hit; then `gain·I + offset + σ·n` rounded to 8 bits, with gain, offset
-    /// and the noise field drawn from `seed` alone (the same seed, the same frame, byte for byte).
+    /// footprint, blended between levels), the sky where nothing is hit; then
+    /// `gain·I + offset + σ·n` rounded to 8 bits, with gain, offset and the noise field drawn
+    /// from `seed` alone (the same seed, the same frame, byte for byte).
     pub fn render(
         &mut self,
         scene: &Scene,
