@@ -108,7 +108,7 @@ fn main() {
     }
     bench_case("defaults", &defaults, 250, 4, false);
     bench_case("defaults", &defaults, 250, 1, true);
-    for (px, kp) in [(96, 100), (112, 112), (128, 128)] {
+    for (px, kp) in [(96, 100), (128, 128)] {
         let p = MatcherParams {
             max_region_px: px,
             max_keypoints: kp,

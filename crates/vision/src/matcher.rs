@@ -40,7 +40,7 @@ pub struct TrackScore {
     pub inliers: u32,
     /// The view that gave `inliers`, `None` when no view had enough matches to verify.
     pub view_index: Option<usize>,
-    /// Inliers per counted face of that view, largest first.
+    /// Inliers per counted face of that view, in the order fitted.
     pub faces: Vec<u32>,
     /// Most matches surviving the ratio test in any one view of the track.
     pub putative_matches: u32,
@@ -72,7 +72,7 @@ impl Identification {
 pub struct ViewScore {
     /// Matches surviving the ratio test and one-to-one pruning.
     pub putative_matches: u32,
-    /// Inliers per counted face, largest first.
+    /// Inliers per counted face, in the order fitted.
     pub faces: Vec<u32>,
 }
 
@@ -83,7 +83,7 @@ impl ViewScore {
     }
 }
 
-/// SIFT + Lowe's ratio test + RANSAC homographies, deterministic for a given seed.
+/// SIFT + Lowe's ratio test + USAC homographies per face, deterministic for a given seed.
 pub struct Matcher {
     params: MatcherParams,
     sift: Ptr<SIFT>,
@@ -141,9 +141,9 @@ impl Matcher {
     /// SIFT features of the landmark seen in `region` of `image`.
     ///
     /// SIFT runs on the region grown by `region_margin_px` and clipped to the image, so that
-    /// keypoints near the region's edge have their full support; keypoints are then kept only
-    /// inside the region itself, the `max_keypoints` strongest, with positions in full-image
-    /// pixels.
+    /// keypoints near the region's edge have their full support, after shrinking it so the
+    /// region's long side is at most `max_region_px`; keypoints are kept only inside the region
+    /// itself, the `max_keypoints` strongest, with positions in full-image pixels.
     pub fn extract(
         &mut self,
         image: ImageView<'_>,

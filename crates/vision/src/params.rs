@@ -16,9 +16,9 @@ pub struct MatcherParams {
     /// Lowe's ratio: a match survives when its nearest neighbour is closer than `ratio` times
     /// the second nearest (0 < ratio < 1).
     pub ratio: f32,
-    /// RANSAC reprojection threshold of the homography, pixels.
+    /// Reprojection threshold of a homography inlier, full-image pixels.
     pub ransac_reproj_px: f64,
-    /// RANSAC's iteration cap for one homography fit.
+    /// Iteration cap of one homography fit (OpenCV's USAC).
     pub ransac_max_iters: u32,
     /// Verified inliers (summed over faces) at which a known landmark is re-identified.
     pub min_inliers: u32,

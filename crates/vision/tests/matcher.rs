@@ -683,3 +683,39 @@ fn the_matcher_and_store_can_move_to_another_thread() {
     send::<ViewStore>();
     send::<VisionError>();
 }
+
+/// The README's viewpoint figures: `cargo test --release -- --ignored --nocapture viewpoint_table`.
+#[test]
+#[ignore = "prints a table; run by hand"]
+fn viewpoint_table() {
+    let params = MatcherParams::default();
+    let angles = [0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0];
+    let mut inliers = vec![Vec::new(); angles.len()];
+    for seed in 0..SEEDS {
+        let tex = texture(seed, SIDE);
+        let (f0, r0) = reference_frame(&tex, SIDE);
+        let views: Vec<(Frame, PixelBox)> = angles
+            .iter()
+            .map(|&a| rotated_view(&tex, SIDE, a))
+            .collect();
+        let shots: Vec<Shot<'_>> = views
+            .iter()
+            .map(|(f, r)| Shot {
+                image: f.view(),
+                region: *r,
+            })
+            .collect();
+        let reference = Shot {
+            image: f0.view(),
+            region: r0,
+        };
+        let sweep = viewpoint_sweep(&params, reference, &shots).expect("sweep");
+        for (i, n) in sweep.inliers.iter().enumerate() {
+            inliers[i].push(*n);
+        }
+    }
+    for (angle, row) in angles.iter().zip(&inliers) {
+        let hits = row.iter().filter(|&&n| n >= params.min_inliers).count();
+        println!("{angle:>4} deg: re-identified {hits}/{SEEDS}, inliers {row:?}");
+    }
+}
