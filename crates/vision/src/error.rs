@@ -91,3 +91,24 @@ impl<T> CvContext<T> for opencv::Result<T> {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn opencv_errors_keep_the_operation_code_and_message() {
+        let failed: opencv::Result<()> =
+            Err(opencv::Error::new(opencv::core::StsBadArg, "bad size"));
+        let err = failed.op("SIFT detect_and_compute").expect_err("failed");
+        assert_eq!(
+            err,
+            VisionError::OpenCv {
+                op: "SIFT detect_and_compute",
+                code: opencv::core::StsBadArg,
+                message: "bad size".to_owned(),
+            }
+        );
+        assert!(err.to_string().contains("SIFT detect_and_compute"));
+    }
+}

@@ -5,6 +5,8 @@
 //! The API takes and returns this crate's types only: [`ImageView`] and [`PixelBox`] in,
 //! [`Features`] and [`Identification`] out, [`VisionError`] on failure.
 
+#![warn(missing_docs)]
+
 mod error;
 mod features;
 mod image;
