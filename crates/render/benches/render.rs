@@ -110,7 +110,9 @@ fn time_frames(name: &str, mut frame: impl FnMut(usize)) -> Option<Timing> {
 }
 
 fn main() {
+    let built = Instant::now();
     let scene = scene();
+    let build_ms = built.elapsed().as_secs_f64() * 1e3;
     let ground_only = Scene {
         boxes: Vec::new(),
         ..scene.clone()
@@ -187,6 +189,9 @@ fn main() {
     println!(
         "  boxes visible per frame on average: {:.1}",
         in_view as f64 / (frames + 1) as f64
+    );
+    println!(
+        "  building the scene (25 procedural textures of 512², one of 1024²): {build_ms:.0} ms"
     );
     if let Ok(dir) = std::env::var("RENDER_BENCH_PNG") {
         for i in [0, 100, 199] {

@@ -17,7 +17,7 @@ use crate::camera::{CameraPose, Intrinsics};
 use crate::error::{RenderError, check};
 use crate::gray::GrayImage;
 use crate::scene::{BoxObject, Face, FacePlane, Scene};
-use crate::texture::{Tap, Texture, log2_approx, wrap_coordinate};
+use crate::texture::{Tap, Texture, level_and_blend, log2_approx, wrap_coordinate};
 
 /// Faces are clipped at this distance along the optical axis, metres.
 pub const NEAR_M: f64 = 0.05;
@@ -643,8 +643,9 @@ fn shade_textured<const WRAP: bool>(
     let row = |r: usize| (hinv[(r, 1)] * vc + hinv[(r, 2)]) as f32;
     let (rs, rt, rw) = (row(0), row(1), row(2));
     let inv_period = [1.0 / period[0], 1.0 / period[1]];
-    let (mut s_block, mut t_block, mut lod_block) =
-        ([0.0f32; BLOCK], [0.0f32; BLOCK], [0.0f32; BLOCK]);
+    let (mut s_block, mut t_block) = ([0.0f32; BLOCK], [0.0f32; BLOCK]);
+    let mut level_block = [0i32; BLOCK];
+    let top = tex.top_level();
     let (mut tap_a, mut tap_b) = ([Tap::default(); BLOCK], [Tap::default(); BLOCK]);
     let mut blend_block = [0.0f32; BLOCK];
     for (b, chunk) in out.chunks_mut(BLOCK).enumerate() {
@@ -659,7 +660,9 @@ fn shade_textured<const WRAP: bool>(
             let (sv, tv) = ((h01 - s * h21) * r, (h11 - t * h21) * r);
             let (along_u, along_v) = (su * su + tu * tu, sv * sv + tv * tv);
             let rho2 = if along_u > along_v { along_u } else { along_v };
-            lod_block[k] = 0.5 * log2_approx(rho2);
+            let (level, blend) = level_and_blend(0.5 * log2_approx(rho2), top);
+            level_block[k] = level;
+            blend_block[k] = blend;
             if WRAP {
                 s_block[k] = wrap_coordinate(s, period[0], inv_period[0]);
                 t_block[k] = wrap_coordinate(t, period[1], inv_period[1]);
@@ -672,15 +675,14 @@ fn shade_textured<const WRAP: bool>(
         // first loop's indices, so many of them are in flight at once (on a large ground
         // texture they miss the L1 cache).
         for k in 0..chunk.len() {
-            let (level, blend) = tex.levels_for(lod_block[k]);
+            let level = level_block[k] as usize;
             let a = tex.tap::<WRAP>(level, s_block[k], t_block[k]);
             tap_a[k] = a;
-            tap_b[k] = if blend > 0.0 {
+            tap_b[k] = if blend_block[k] > 0.0 {
                 tex.tap::<WRAP>(level + 1, s_block[k], t_block[k])
             } else {
                 a
             };
-            blend_block[k] = blend;
         }
         for (k, o) in chunk.iter_mut().enumerate() {
             let a = tex.fetch(tap_a[k]);

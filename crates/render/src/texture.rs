@@ -235,29 +235,9 @@ impl Texture {
         p.levels.get(i).map(|l| p.level_image(l))
     }
 
-    /// The levels to sample for level of detail `lod` (log2 of the footprint in base texels;
-    /// ≤ 0 is the base level): `(l, 0)` for level `l` alone, `(l, b)` with `0 < b < 1` for
-    /// level `l` blended with `l + 1` by `b`. The blend spans only the middle half of each
-    /// octave ("brilinear"); a level alone serves the quarter octave either side of it. That
-    /// halves the texel reads of plain trilinear filtering and keeps its seamless transitions;
-    /// the quarter octave sampled sharper than the footprint (at most 2^¼ = 1.19 texels a
-    /// pixel) does not alias visibly.
-    #[inline(always)]
-    pub(crate) fn levels_for(&self, lod: f32) -> (usize, f32) {
-        let top = self.pyramid.levels.len() - 1;
-        if lod <= 0.0 || lod.is_nan() {
-            return (0, 0.0);
-        }
-        let lod = lod.min(top as f32);
-        let l0 = lod as usize;
-        let blend = 2.0 * (lod - l0 as f32) - 0.5;
-        if blend <= 0.0 || l0 == top {
-            (l0, 0.0)
-        } else if blend >= 1.0 {
-            (l0 + 1, 0.0)
-        } else {
-            (l0, blend)
-        }
+    /// Index of the coarsest level (its 1×1 texel), as a float for [`level_and_blend`].
+    pub(crate) fn top_level(&self) -> f32 {
+        (self.pyramid.levels.len() - 1) as f32
     }
 
     /// The bilinear footprint of base-level coordinates `(s, t)` on `level` (which must exist),
@@ -302,10 +282,11 @@ impl Texture {
     }
 
     /// Mip-mapped bilinear sample at `(s, t)` for level of detail `lod` (see
-    /// [`Self::levels_for`] and [`Self::tap`]).
+    /// [`level_and_blend`] and [`Self::tap`]).
     #[cfg_attr(not(test), allow(dead_code))]
     pub(crate) fn sample<const WRAP: bool>(&self, s: f32, t: f32, lod: f32) -> f32 {
-        let (level, blend) = self.levels_for(lod);
+        let (level, blend) = level_and_blend(lod, self.top_level());
+        let level = level as usize;
         let a = self.fetch(self.tap::<WRAP>(level, s, t));
         if blend > 0.0 {
             let b = self.fetch(self.tap::<WRAP>(level + 1, s, t));
@@ -314,6 +295,26 @@ impl Texture {
             a
         }
     }
+}
+
+/// The levels to sample for level of detail `lod` (log2 of the footprint in base texels; ≤ 0
+/// or NaN is the base level) in a pyramid whose coarsest level is `top`: `(l, 0)` for level `l`
+/// alone, `(l, b)` with `0 < b < 1` for level `l` blended with `l + 1` by `b`. The blend spans
+/// only the middle half of each octave ("brilinear"); a level alone serves the quarter octave
+/// either side of it. That halves the texel reads of plain trilinear filtering and keeps its
+/// seamless transitions; the quarter octave sampled sharper than the footprint (at most
+/// 2^¼ = 1.19 texels a pixel) does not alias visibly. Branch-free, so a loop of it vectorises.
+#[inline(always)]
+pub(crate) fn level_and_blend(lod: f32, top: f32) -> (i32, f32) {
+    let lod = if lod > 0.0 { lod } else { 0.0 };
+    let lod = if lod < top { lod } else { top };
+    // floor(lod), or one less at an exact integer (ties to even): then the fraction is 1, the
+    // blend saturates and the next level is taken, the same answer.
+    let l0 = round_i32(lod - 0.5);
+    let b = 2.0 * (lod - l0 as f32) - 0.5;
+    let b = if b > 0.0 { b } else { 0.0 };
+    let up = b >= 1.0;
+    (l0 + i32::from(up), if up { 0.0 } else { b })
 }
 
 /// `x` reduced into `[0, period]` (float rounding can give either end).
@@ -330,7 +331,7 @@ const ROUND_MAGIC: f32 = 12_582_912.0;
 /// cost a saturation check per conversion, and the baseline x86-64 target has no rounding
 /// instruction. Larger or non-finite `x` give a meaningless integer, which callers clamp.
 #[inline(always)]
-fn round_i32(x: f32) -> i32 {
+pub(crate) fn round_i32(x: f32) -> i32 {
     ((x + ROUND_MAGIC).to_bits() as i32).wrapping_sub(0x4B40_0000)
 }
 
@@ -420,6 +421,29 @@ mod tests {
             t.base_image().get(0, 0).unwrap(),
         );
         assert!((edge - (f32::from(a) + f32::from(b)) / 2.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn levels_blend_only_mid_octave() {
+        let top = 6.0;
+        let cases = [
+            (-1.0, (0, 0.0)),
+            (f32::NAN, (0, 0.0)),
+            (0.0, (0, 0.0)),
+            (0.2, (0, 0.0)),
+            (0.5, (0, 0.5)),
+            (0.8, (1, 0.0)),
+            (1.0, (1, 0.0)),
+            (2.0, (2, 0.0)),
+            (3.0, (3, 0.0)),
+            (3.25, (3, 0.0)),
+            (3.625, (3, 0.75)),
+            (6.0, (6, 0.0)),
+            (9.0, (6, 0.0)),
+        ];
+        for (lod, want) in cases {
+            assert_eq!(level_and_blend(lod, top), want, "lod {lod}");
+        }
     }
 
     #[test]

@@ -219,6 +219,54 @@ fn distant_fine_checker_is_filtered_not_aliased() {
     );
 }
 
+#[test]
+fn ground_seen_from_above_is_its_texture_tiled() {
+    // Texel (s, t) of the ground lies at world (s·m, −t·m) modulo the tile: s east, t south.
+    let texture = Texture::procedural(8, 2, 64).unwrap();
+    let base = texture.base_image();
+    let m = 0.1;
+    let scene = Scene {
+        ground_texture: Some(texture),
+        ground_m_per_texel: m,
+        ..bare_scene()
+    };
+    let eye = Vector3::new(1.3, 2.7, 10.0);
+    let pose = CameraPose::look_at(eye, Vector3::new(1.3, 2.7, 0.0));
+    let intr = Intrinsics::default();
+    let img = frame(&scene, &pose, 0).image;
+    let texel = |s: f64, t: f64| {
+        // Bilinear on the tiled texture.
+        let (x, y) = (s - 0.5, t - 0.5);
+        let (x0, y0) = (x.floor(), y.floor());
+        let at = |i: f64, j: f64| {
+            let (i, j) = (i.rem_euclid(64.0) as u32, j.rem_euclid(64.0) as u32);
+            f64::from(base.get(i, j).unwrap())
+        };
+        let (fx, fy) = (x - x0, y - y0);
+        let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1.0, y0) * fx;
+        let bottom = at(x0, y0 + 1.0) * (1.0 - fx) + at(x0 + 1.0, y0 + 1.0) * fx;
+        top * (1.0 - fy) + bottom * fy
+    };
+    let (mut sum, mut n) = (0.0, 0);
+    for v in (20..460).step_by(7) {
+        for u in (20..620).step_by(7) {
+            let (uc, vc) = (f64::from(u) + 0.5, f64::from(v) + 0.5);
+            let ray_cam = Vector3::new(
+                1.0,
+                (intr.cx_px - uc) / intr.fx_px,
+                (intr.cy_px - vc) / intr.fy_px,
+            );
+            let ray = pose.r_cam_world.transpose() * ray_cam;
+            let p = eye + ray * (-eye.z / ray.z);
+            let want = texel(p.x / m, -p.y / m);
+            sum += (f64::from(img.get(u, v).unwrap()) - want).abs();
+            n += 1;
+        }
+    }
+    let error = sum / f64::from(n);
+    assert!(error < 1.5, "mean abs error {error:.2} DN over {n} pixels");
+}
+
 // ---------------------------------------------------------------------------------------------
 // (b) Occlusion and what is listed.
 
