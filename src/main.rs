@@ -44,6 +44,9 @@ enum Command {
     Candidates(cli::candidates::CandidatesCommand),
     /// Monte Carlo evaluation of the planners over seeded random worlds (sharded, mergeable).
     Evaluate(cli::evaluate::EvaluateArgs),
+    /// P(re-identified | viewpoint change) of the rendered camera and SIFT + RANSAC, and the
+    /// planner's r_IMP fitted to it (a build with `--features vision`).
+    Calibrate(cli::calibrate::CalibrateArgs),
 }
 
 fn main() -> ExitCode {
@@ -71,6 +74,7 @@ fn main() -> ExitCode {
         Command::Sitl(args) => cli::sitl::run(args),
         Command::Candidates(cmd) => cli::candidates::run(cmd),
         Command::Evaluate(args) => cli::evaluate::run(args),
+        Command::Calibrate(args) => cli::calibrate::run(args),
     };
     match result {
         Ok(code) => code,

@@ -32,6 +32,8 @@ fn fly(
         tlog,
         config: None,
         smoother: SmootherParams::default(),
+        camera: None,
+        save_frames: None,
     })
     .unwrap_or_else(|e| panic!("demo on {name} with {mode:?}: {e}"))
 }

@@ -92,7 +92,8 @@ fn mission_upload_and_auto_flight_through_frames() {
             ardupilot_exact: true,
             speedup: 0.0,
         },
-    );
+    )
+    .unwrap();
     let mut gcs = Gcs::new();
     let raw = mission_items(&w, &thesis_route(&w));
     let items: Vec<MISSION_ITEM_INT_DATA> = raw
@@ -217,7 +218,8 @@ fn unknown_command_id_is_nacked_from_the_raw_frame() {
             ardupilot_exact: false,
             speedup: 0.0,
         },
-    );
+    )
+    .unwrap();
     let mut gcs = Gcs::new();
     // A COMMAND_LONG for a real command, then its command id replaced by one no dialect has.
     let msg = command(MavCmd::MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 0.0);

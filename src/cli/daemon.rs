@@ -139,6 +139,14 @@ pub struct DemoArgs {
     /// Log the daemon at info level.
     #[arg(long, short)]
     verbose: bool,
+    /// Who decides re-identification in the SITL: `model` (the cone on ground truth) or `sift`
+    /// (rendered images and OpenCV SIFT + RANSAC; a build with `--features vision`).
+    #[arg(long)]
+    camera: Option<String>,
+    /// Write every camera frame as PNG plus one JSON line per frame into this folder
+    /// (`--camera sift`).
+    #[arg(long)]
+    save_frames: Option<PathBuf>,
 }
 
 /// Runs `sightline demo`.
@@ -162,6 +170,13 @@ pub fn demo(args: DemoArgs) -> anyhow::Result<ExitCode> {
         tlog: args.tlog,
         config: None,
         smoother: SmootherParams::default(),
+        camera: args
+            .camera
+            .as_deref()
+            .map(str::parse)
+            .transpose()
+            .with_context(|| format!("--camera {}", args.camera.as_deref().unwrap_or("")))?,
+        save_frames: args.save_frames,
     };
     let report = demo::run(&opts)?;
     if let Some(dir) = &args.figures {
@@ -220,6 +235,19 @@ pub fn demo(args: DemoArgs) -> anyhow::Result<ExitCode> {
         "  plan {:.1} ms, trigger -> MISSION_COUNT {:.1} ms, {:.1} s wall, {:.0}x real time",
         t.plan_ms, t.trigger_to_mission_count_ms, t.wall_s, t.speed_factor
     );
+    let c = &report.camera;
+    if c.front_end == "sift" {
+        println!(
+            "  camera sift: {} frames rendered, {} landmarks came into view: {} re-identified, \
+             {} new tracks, {} wrong matches; largest view store {:.0} kB",
+            c.frames_rendered,
+            c.decisions,
+            c.reidentified,
+            c.new_tracks,
+            c.wrong_matches,
+            c.max_stored_bytes as f64 / 1024.0
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 

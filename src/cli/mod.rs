@@ -3,6 +3,7 @@
 pub mod bench_daemon;
 pub mod bench_planner;
 pub mod bench_smoother;
+pub mod calibrate;
 pub mod candidates;
 pub mod daemon;
 pub mod evaluate;

@@ -96,6 +96,15 @@ pub struct SitlArgs {
     /// Stop after this much virtual time (s).
     #[arg(long)]
     max_time: Option<f64>,
+    /// Who decides re-identification: `model` (the cone on ground truth; the world's
+    /// `camera.front_end`, default) or `sift` (rendered images and OpenCV SIFT + RANSAC; a build
+    /// with `--features vision`).
+    #[arg(long)]
+    camera: Option<String>,
+    /// Write every camera frame as PNG plus one JSON line per frame into this folder
+    /// (`--camera sift`; docs/sitl.md says what the lines hold).
+    #[arg(long)]
+    save_frames: Option<PathBuf>,
     /// No sockets: fly the thesis route (SLAM leg, then T2) in-process as fast as possible with
     /// two clients on impaired in-memory links, framing every message, and print the speed factor.
     #[arg(long)]
@@ -149,7 +158,11 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         .with_ansi(std::io::stderr().is_terminal())
         .with_writer(std::io::stderr)
         .try_init();
-    let world = World::from_spec(&args.world).with_context(|| format!("--world {}", args.world))?;
+    let mut world =
+        World::from_spec(&args.world).with_context(|| format!("--world {}", args.world))?;
+    if let Some(c) = &args.camera {
+        world.camera.front_end = c.parse().with_context(|| format!("--camera {c}"))?;
+    }
     let speed = parse_speed(&args.speed)?;
     if args.bench {
         let seed = args.seed.unwrap_or(world.seed);
@@ -161,7 +174,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
             ..Default::default()
         };
         impair.validate().map_err(anyhow::Error::msg)?;
-        let r = sightline::sitl::bench::run(&world, seed, args.max_time.unwrap_or(3600.0), impair);
+        let r = sightline::sitl::bench::run(&world, seed, args.max_time.unwrap_or(3600.0), impair)?;
         println!(
             "sitl bench {} (2 clients, loss {:.0} %): {:.1} s virtual in {:.3} s wall = {:.0}x real \
              time; {} frames ({} kB), {} detections, items reached {:?}, final drift {:.2} m",
@@ -244,6 +257,7 @@ pub fn run(args: SitlArgs) -> anyhow::Result<ExitCode> {
         impair_out: impair,
         odometry_reset_at_s: args.odometry_reset_at,
         blackout_s,
+        save_frames: args.save_frames,
     };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -20,7 +20,9 @@ use crate::mav::dialect::{DialectMessage, MavMessage};
 use crate::mav::frame::{DecodeEvent, Frame, FrameDecoder, FrameEncoder};
 use crate::perception::IdentificationMode;
 use crate::rig::RigError;
+use crate::sitl::appearance::FrontEndKind;
 use crate::sitl::autopilot::{Autopilot, AutopilotOptions, Dest, Out};
+use crate::sitl::front_end::FrontEnd;
 use crate::sitl::impair::{ImpairParams, Impairer};
 use crate::sitl::link::OutEncoder;
 use crate::sitl::sim::TruthSample;
@@ -51,6 +53,56 @@ pub struct DemoOptions {
     pub config: Option<PathBuf>,
     /// Smoother parameters.
     pub smoother: SmootherParams,
+    /// Who decides re-identification in the SITL (`None` = the world's `camera.front_end`).
+    pub camera: Option<FrontEndKind>,
+    /// Write every camera frame as PNG plus a JSON line into this folder (`--camera sift`).
+    pub save_frames: Option<PathBuf>,
+}
+
+/// What the SITL's camera front end did over the flight.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct CameraSummary {
+    /// `model` (the cone on ground truth) or `sift` (rendered images, SIFT + RANSAC).
+    pub front_end: String,
+    /// Frames rendered (those a decision needed).
+    pub frames_rendered: u64,
+    /// Landmarks that came into view and went through the matcher.
+    pub decisions: u64,
+    /// … re-identified as their own landmark.
+    pub reidentified: u64,
+    /// … taken for another landmark (ground truth says so).
+    pub wrong_matches: u64,
+    /// … given a new track.
+    pub new_tracks: u64,
+    /// The largest descriptor store of any track (bytes).
+    pub max_stored_bytes: usize,
+    /// Renderer or matcher failures.
+    pub errors: u64,
+}
+
+impl CameraSummary {
+    fn of(front_end: &FrontEnd) -> CameraSummary {
+        match front_end {
+            FrontEnd::Model(_) => CameraSummary {
+                front_end: "model".into(),
+                ..CameraSummary::default()
+            },
+            #[cfg(feature = "vision")]
+            FrontEnd::Sift(s) => {
+                let st = s.stats();
+                CameraSummary {
+                    front_end: "sift".into(),
+                    frames_rendered: st.frames_rendered,
+                    decisions: st.decisions,
+                    reidentified: st.reidentified,
+                    wrong_matches: st.wrong_matches,
+                    new_tracks: st.new_tracks,
+                    max_stored_bytes: s.max_stored_bytes(),
+                    errors: st.errors,
+                }
+            }
+        }
+    }
 }
 
 /// One candidate in the demo's table.
@@ -107,6 +159,8 @@ pub struct DemoReport {
     pub outcome: DemoOutcome,
     /// Timings.
     pub timings: DemoTimings,
+    /// The SITL's camera front end.
+    pub camera: CameraSummary,
     /// The decision as the daemon logged it.
     #[serde(skip)]
     pub decision: Decision,
@@ -472,7 +526,7 @@ impl Flight {
                     ardupilot_exact: true,
                     speedup: 0.0,
                 },
-            ),
+            )?,
             daemon: DaemonSide::new(cfg, mode, smoother, tlog)?,
             wire: OutEncoder::new(),
             sitl_dec: FrameDecoder::new(),
@@ -612,7 +666,10 @@ impl Flight {
 
 /// Runs the demo.
 pub fn run(opts: &DemoOptions) -> Result<DemoReport, RigError> {
-    let world = World::load(&opts.world)?;
+    let mut world = World::load(&opts.world)?;
+    if let Some(kind) = opts.camera {
+        world.camera.front_end = kind;
+    }
     let seed = opts.seed.unwrap_or(world.seed);
     let cfg = demo_config(&world, opts.config.as_deref())?;
     let mut flight = Flight::new(
@@ -623,8 +680,12 @@ pub fn run(opts: &DemoOptions) -> Result<DemoReport, RigError> {
         opts.smoother.clone(),
         opts.tlog.as_deref(),
     )?;
+    if let Some(dir) = &opts.save_frames {
+        flight.ap.camera_mut().save_frames(dir.clone())?;
+    }
     let wall = Instant::now();
     let last_truth = flight.fly_to_goal(MAX_FLIGHT_S, opts.speed, &mut |_, _| true)?;
+    let camera = CameraSummary::of(flight.ap.sim().camera());
     let now_us = flight.now_us;
     let truth_xy = std::mem::take(&mut flight.truth_xy);
     let mut daemon = flight.daemon;
@@ -712,6 +773,7 @@ pub fn run(opts: &DemoOptions) -> Result<DemoReport, RigError> {
             wall_s,
             speed_factor: now_us as f64 * 1e-6 / wall_s,
         },
+        camera,
         decision,
         uploads: daemon.uploads.clone(),
         truth_xy,

@@ -37,7 +37,7 @@ def free_udp_port():
 class Pair:
     """A SITL with a GCS (this pymavlink client) and a companion port, and the daemon on it."""
 
-    def __init__(self, tmp, daemon_args=()):
+    def __init__(self, tmp, daemon_args=(), sitl_args=()):
         self.gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
         gcs_port = self.gcs.port.getsockname()[1]
         comp_port = free_udp_port()
@@ -46,7 +46,7 @@ class Pair:
         self.sitl = subprocess.Popen(
             [sitl_binary(), "sitl", "--world", str(ROOT / "sitl/worlds/one-landmark.toml"),
              "--speed", str(SPEED), "--gcs", f"udpout:127.0.0.1:{gcs_port}",
-             "--companion", f"udpin:127.0.0.1:{comp_port}"],
+             "--companion", f"udpin:127.0.0.1:{comp_port}", *sitl_args],
             stdout=subprocess.DEVNULL, stderr=self.sitl_log)
         self.tlog = tmp / "daemon.tlog"
         self.daemon = subprocess.Popen(
@@ -106,6 +106,22 @@ def wait_origin(m, timeout=30.0):
 
 
 def test_the_daemon_plans_at_the_survey_end_and_flies_t2_to_the_goal(pair):
+    fly_survey_plan_goal(pair)
+
+
+@pytest.mark.skipif(os.environ.get("SIGHTLINE_VISION") != "1",
+                    reason="needs a binary built with --features vision (SIGHTLINE_VISION=1)")
+def test_with_the_sift_camera_the_daemon_flies_unmodified_and_uploads_its_choice(tmp_path):
+    # The SITL renders its camera and OpenCV's SIFT + RANSAC decide the track ids; the wire and
+    # the daemon are the same, and the landmark seen again along T2 is re-identified.
+    p = Pair(tmp_path, sitl_args=("--camera", "sift"))
+    try:
+        fly_survey_plan_goal(p)
+    finally:
+        p.close()
+
+
+def fly_survey_plan_goal(pair):
     m = pair.gcs
     m.target_system, m.target_component = 1, 1
     org = wait_origin(m)

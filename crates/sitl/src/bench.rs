@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use nalgebra::Vector3;
 
+use super::SitlError;
 use super::autopilot::{Autopilot, AutopilotOptions, Dest, MissionItemRaw};
 use super::impair::{ImpairParams, Impairer};
 use super::link::OutEncoder;
@@ -190,7 +191,12 @@ enum Phase {
 /// clients — a ground station (255, 190) that listens, and a companion (1, 195) that sets the
 /// origin, uploads the mission with [`MissionUploader`], arms and starts it — each on an
 /// in-memory link impaired by `impair` in both directions. Every frame is encoded and decoded.
-pub fn run(world: &World, seed: u64, limit_s: f64, impair: ImpairParams) -> BenchReport {
+pub fn run(
+    world: &World,
+    seed: u64,
+    limit_s: f64,
+    impair: ImpairParams,
+) -> Result<BenchReport, SitlError> {
     let route = thesis_route(world);
     let raw = mission_items(world, &route);
     let items: Vec<MISSION_ITEM_INT_DATA> = raw
@@ -219,7 +225,7 @@ pub fn run(world: &World, seed: u64, limit_s: f64, impair: ImpairParams) -> Benc
             ardupilot_exact: true,
             speedup: 0.0,
         },
-    );
+    )?;
     let mut gcs = Client::new(0, (255, 190), impair, seed ^ 0xA1);
     let mut companion = Client::new(1, (1, 195), impair, seed ^ 0xB2);
     ap.open_channel(gcs.ch);
@@ -353,7 +359,7 @@ pub fn run(world: &World, seed: u64, limit_s: f64, impair: ImpairParams) -> Benc
         }
     }
     let st = &ap.sim().vehicle.state;
-    BenchReport {
+    Ok(BenchReport {
         virtual_s: ap.time_us() as f64 * 1e-6,
         wall_s: t0.elapsed().as_secs_f64(),
         frames,
@@ -364,7 +370,7 @@ pub fn run(world: &World, seed: u64, limit_s: f64, impair: ImpairParams) -> Benc
         upload: uploader.as_ref().and_then(|u| u.result().cloned()),
         upload_resends: uploader.as_ref().map_or(0, |u| u.resends()),
         lost: gcs.up.lost + gcs.down.lost + companion.up.lost + companion.down.lost,
-    }
+    })
 }
 
 #[cfg(test)]
@@ -377,7 +383,7 @@ mod tests {
         let path =
             Path::new(env!("CARGO_MANIFEST_DIR")).join("../../sitl/worlds/one-landmark.toml");
         let world = World::load(&path).unwrap();
-        let r = run(&world, 1, 1000.0, Default::default());
+        let r = run(&world, 1, 1000.0, Default::default()).unwrap();
         let n = mission_items(&world, &thesis_route(&world)).len() as u16;
         assert_eq!(r.upload, Some(UploadResult::Success));
         assert_eq!(r.reached, (1..n).collect::<Vec<_>>());
@@ -406,7 +412,7 @@ mod tests {
             reorder: 0.05,
             ..Default::default()
         };
-        let r = run(&world, 2, 1000.0, impair);
+        let r = run(&world, 2, 1000.0, impair).unwrap();
         assert_eq!(r.upload, Some(UploadResult::Success));
         assert!(r.upload_resends > 0, "30 % loss must cost re-sends");
         assert!(r.lost > 1000, "{}", r.lost);

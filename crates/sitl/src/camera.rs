@@ -94,6 +94,61 @@ pub fn to_camera(r_world: &Vector3<f64>, yaw_rad: f64, tilt_rad: f64) -> Vector3
     Vector3::new(ct * bx + st * bz, by, -st * bx + ct * bz)
 }
 
+/// Who a detection is, as the front end decided it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Identity {
+    pub time_us: u64,
+    pub track_id: u32,
+    pub truth_id: u32,
+    pub new_track: bool,
+    pub reid_angle_rad: f64,
+}
+
+/// The range sensor's and the bearing's measurement of a landmark at `r_world` from the camera,
+/// with the camera's noise (drawn range, azimuth, elevation, in that order): every front end
+/// measures alike, only identities differ between them.
+pub(crate) fn measure(
+    p: &CameraParams,
+    rng: &mut ChaCha8Rng,
+    r_world: &Vector3<f64>,
+    yaw_rad: f64,
+    id: Identity,
+) -> Detection {
+    let rc = to_camera(r_world, yaw_rad, p.tilt_rad);
+    let az = rc.y.atan2(rc.x);
+    let el = rc.z.atan2(rc.x.hypot(rc.y));
+    let range_m = (r_world.norm() + gauss(rng, p.range_sigma_m)).max(0.0);
+    let azimuth_rad = wrap(az + gauss(rng, p.azimuth_sigma_rad));
+    let elevation_rad = (el + gauss(rng, p.elevation_sigma_rad))
+        .clamp(-std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2);
+    Detection {
+        time_us: id.time_us,
+        track_id: id.track_id,
+        truth_id: id.truth_id,
+        new_track: id.new_track,
+        range_m,
+        azimuth_rad,
+        elevation_rad,
+        range_sigma_m: p.range_sigma_m,
+        azimuth_sigma_rad: p.azimuth_sigma_rad,
+        elevation_sigma_rad: p.elevation_sigma_rad,
+        reid_angle_rad: id.reid_angle_rad,
+    }
+}
+
+/// Whether the landmark point at `r_world` from the camera is inside the field of view and the
+/// detection range (no facet, no occlusion: those are the front end's business).
+pub(crate) fn in_fov_and_range(p: &CameraParams, r_world: &Vector3<f64>, yaw_rad: f64) -> bool {
+    let range = r_world.norm();
+    if !(range > 1e-6 && range <= p.range_m) {
+        return false;
+    }
+    let rc = to_camera(r_world, yaw_rad, p.tilt_rad);
+    let az = rc.y.atan2(rc.x);
+    let el = rc.z.atan2(rc.x.hypot(rc.y));
+    az.abs() <= p.hfov_rad / 2.0 && el.abs() <= p.vfov_rad / 2.0
+}
+
 impl CameraFrontEnd {
     /// A front end with its own seeded generator (the caller derives it from the world seed).
     pub fn new(params: CameraParams, rng: ChaCha8Rng) -> Self {
@@ -124,10 +179,7 @@ impl CameraFrontEnd {
                 return false;
             }
         }
-        let rc = to_camera(&r, yaw_rad, self.params.tilt_rad);
-        let az = rc.y.atan2(rc.x);
-        let el = rc.z.atan2(rc.x.hypot(rc.y));
-        az.abs() <= self.params.hfov_rad / 2.0 && el.abs() <= self.params.vfov_rad / 2.0
+        in_fov_and_range(&self.params, &r, yaw_rad)
     }
 
     /// The best match among `tracks` for LOS (λ_H, λ_V, u): index and angular distance, or None.
@@ -208,27 +260,19 @@ impl CameraFrontEnd {
                     (id, true, 0.0)
                 }
             };
-            let rc = to_camera(&r, yaw_rad, self.params.tilt_rad);
-            let az = rc.y.atan2(rc.x);
-            let el = rc.z.atan2(rc.x.hypot(rc.y));
-            let p = self.params;
-            let range_m = (range + gauss(&mut self.rng, p.range_sigma_m)).max(0.0);
-            let azimuth_rad = wrap(az + gauss(&mut self.rng, p.azimuth_sigma_rad));
-            let elevation_rad = (el + gauss(&mut self.rng, p.elevation_sigma_rad))
-                .clamp(-std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2);
-            out.push(Detection {
-                time_us,
-                track_id,
-                truth_id: l.id,
-                new_track,
-                range_m,
-                azimuth_rad,
-                elevation_rad,
-                range_sigma_m: p.range_sigma_m,
-                azimuth_sigma_rad: p.azimuth_sigma_rad,
-                elevation_sigma_rad: p.elevation_sigma_rad,
-                reid_angle_rad: reid_angle,
-            });
+            out.push(measure(
+                &self.params,
+                &mut self.rng,
+                &r,
+                yaw_rad,
+                Identity {
+                    time_us,
+                    track_id,
+                    truth_id: l.id,
+                    new_track,
+                    reid_angle_rad: reid_angle,
+                },
+            ));
         }
         out
     }

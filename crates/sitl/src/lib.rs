@@ -7,14 +7,20 @@
 //! where a received frame goes, [`impair`] misbehaves links for tests (both pure); [`link`] is the
 //! thin tokio wiring (UDP and TCP endpoints, signing, pacing, the truth file).
 
+pub mod appearance;
 pub mod autopilot;
 pub mod bench;
+#[cfg(feature = "vision")]
+pub mod calibrate;
 pub mod camera;
+pub mod front_end;
 pub mod geodetic;
 pub mod impair;
 pub mod link;
 pub mod params;
 pub mod routing;
+#[cfg(feature = "vision")]
+pub mod sift;
 pub mod sim;
 pub mod vehicle;
 pub mod world;
@@ -33,6 +39,18 @@ pub enum SitlError {
     /// A link could not be opened or used.
     #[error("link: {0}")]
     Link(String),
+    /// The renderer refused a scene, a texture or a camera.
+    #[error("camera: {0}")]
+    Render(#[from] sightline_render::RenderError),
+    /// The matcher failed (OpenCV's error is inside).
+    #[cfg(feature = "vision")]
+    #[error("matcher: {0}")]
+    Vision(#[from] sightline_vision::VisionError),
+    /// `--camera sift` from a build without the matcher.
+    #[error(
+        "--camera sift needs the OpenCV matcher: install libopencv-dev clang libclang-dev, then build with `cargo build --release --features vision`"
+    )]
+    VisionNotBuilt,
     /// A world file or world value is invalid.
     #[error("invalid world: {field}: {message}")]
     InvalidWorld {

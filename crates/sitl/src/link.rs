@@ -70,6 +70,8 @@ pub struct SitlConfig {
     pub odometry_reset_at_s: Option<f64>,
     /// A link cut: (start, duration) in wall seconds after start, every frame lost both ways.
     pub blackout_s: Option<(f64, f64)>,
+    /// Write every camera frame as PNG plus a JSON line into this folder (`--camera sift`).
+    pub save_frames: Option<PathBuf>,
 }
 
 impl SitlConfig {
@@ -88,6 +90,7 @@ impl SitlConfig {
             impair_out: ImpairParams::default(),
             odometry_reset_at_s: None,
             blackout_s: None,
+            save_frames: None,
         }
     }
 }
@@ -570,7 +573,10 @@ pub async fn run(config: SitlConfig, shutdown: CancellationToken) -> Result<RunR
             ardupilot_exact: config.ardupilot_exact,
             speedup: speed.unwrap_or(0.0),
         },
-    );
+    )?;
+    if let Some(dir) = &config.save_frames {
+        ap.camera_mut().save_frames(dir.clone())?;
+    }
     if let Some(t) = config.odometry_reset_at_s {
         let mut f = ap.odometry_faults();
         f.reset_at_s = Some(t);

@@ -4,7 +4,9 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::camera::{CameraFrontEnd, Detection};
+use super::SitlError;
+use super::camera::Detection;
+use super::front_end::FrontEnd;
 use super::vehicle::{Vehicle, VehicleEvent, VehicleParams};
 use super::world::World;
 
@@ -68,13 +70,13 @@ pub enum SimEvent {
 }
 
 /// The simulation.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct Simulation {
     /// The world.
     pub world: World,
     /// The vehicle.
     pub vehicle: Vehicle,
-    camera: CameraFrontEnd,
+    camera: FrontEnd,
     time_us: u64,
     next_frame_us: u64,
 }
@@ -92,8 +94,10 @@ fn tilt_for(a: &Vector3<f64>, yaw: f64) -> (f64, f64) {
 }
 
 impl Simulation {
-    /// A simulation of `world` with random streams derived from `seed`.
-    pub fn new(world: World, params: VehicleParams, seed: u64) -> Self {
+    /// A simulation of `world` with random streams derived from `seed`; an error when its
+    /// camera front end cannot be built (a texture file, the matcher's parameters, a build
+    /// without `vision` asked for SIFT).
+    pub fn new(world: World, params: VehicleParams, seed: u64) -> Result<Self, SitlError> {
         let mut drift_rng = ChaCha8Rng::seed_from_u64(seed);
         drift_rng.set_stream(STREAM_DRIFT);
         let mut cam_rng = ChaCha8Rng::seed_from_u64(seed);
@@ -107,14 +111,14 @@ impl Simulation {
             world.ground_z_m,
             world.airborne,
         );
-        let camera = CameraFrontEnd::new(world.camera, cam_rng);
-        Simulation {
+        let camera = FrontEnd::new(&world, cam_rng, seed)?;
+        Ok(Simulation {
             world,
             vehicle,
             camera,
             time_us: 0,
             next_frame_us: 0,
-        }
+        })
     }
 
     /// Virtual time (µs).
@@ -123,8 +127,13 @@ impl Simulation {
     }
 
     /// The camera front end (for its identity bookkeeping).
-    pub fn camera(&self) -> &CameraFrontEnd {
+    pub fn camera(&self) -> &FrontEnd {
         &self.camera
+    }
+
+    /// The camera front end, mutably (to save its frames).
+    pub fn camera_mut(&mut self) -> &mut FrontEnd {
+        &mut self.camera
     }
 
     /// Advances the clock to `t_us` (in physics steps; never backwards), returning what happened.
@@ -219,7 +228,7 @@ mod tests {
     /// Flies the SLAM leg of the thesis world east along y = −20 and records everything.
     fn fly(seed: u64, name: &str) -> (Vec<TruthSample>, Vec<NavSample>, Vec<Detection>) {
         let world = thesis_world(name);
-        let mut sim = Simulation::new(world, VehicleParams::default(), seed);
+        let mut sim = Simulation::new(world, VehicleParams::default(), seed).unwrap();
         let wp = |x: f64, y: f64| NavCommand::Waypoint {
             xy_nav: Some(Vector2::new(x, y)),
             z_nav: 10.0,

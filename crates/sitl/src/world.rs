@@ -11,6 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 
 use super::SitlError;
+use super::appearance::{DEFAULT_BOX_M, FrontEndKind, ImageParams, LandmarkLook};
 use super::geodetic::GeoOrigin;
 
 /// A landmark of the world, in ENU metres.
@@ -72,6 +73,8 @@ pub struct CameraParams {
     pub reid: ReidModel,
     /// Re-identification cone half-angle r_IMP (rad).
     pub r_imp_rad: f64,
+    /// Who decides identities: the model above, or rendered images and SIFT.
+    pub front_end: FrontEndKind,
 }
 
 /// Drift of the navigation estimate (dead reckoning from visual odometry): random walks whose
@@ -108,8 +111,14 @@ pub struct World {
     pub ground_z_m: f64,
     /// Landmarks, in file order.
     pub landmarks: Vec<Landmark>,
+    /// What each landmark looks like to the rendering camera, in the order of `landmarks`.
+    pub looks: Vec<LandmarkLook>,
     /// Camera.
     pub camera: CameraParams,
+    /// The rendering camera's image (`[camera]`'s pixel keys).
+    pub image: ImageParams,
+    /// The matcher's parameters (`[matcher]`), read by the SIFT front end.
+    pub matcher: toml::Table,
     /// Navigation drift.
     pub drift: DriftParams,
     /// Whether the vehicle knows its global origin at boot (`[origin] at_boot`, default true).
@@ -136,6 +145,7 @@ struct WorldFile {
     #[serde(default)]
     landmarks: Vec<LandmarkFile>,
     camera: Option<CameraFile>,
+    matcher: Option<toml::Table>,
     drift: Option<DriftFile>,
     odometry: Option<OdometryFile>,
 }
@@ -177,6 +187,9 @@ struct LandmarkFile {
     p_enu_m: [f64; 3],
     normal_enu: Option<[f64; 3]>,
     visible_half_angle_deg: Option<f64>,
+    size_m: Option<[f64; 3]>,
+    yaw_deg: Option<f64>,
+    texture: Option<String>,
 }
 
 #[derive(Deserialize, Default)]
@@ -193,6 +206,17 @@ struct CameraFile {
     reid: Option<String>,
     r_imp_deg: Option<f64>,
     soft_width_deg: Option<f64>,
+    front_end: Option<String>,
+    width_px: Option<u32>,
+    height_px: Option<u32>,
+    fx_px: Option<f64>,
+    fy_px: Option<f64>,
+    cx_px: Option<f64>,
+    cy_px: Option<f64>,
+    noise_sigma_dn: Option<f64>,
+    texture_px: Option<u32>,
+    min_visible_px: Option<u32>,
+    box_size_m: Option<[f64; 3]>,
 }
 
 #[derive(Deserialize, Default)]
@@ -218,6 +242,7 @@ impl Default for CameraParams {
             elevation_sigma_rad: 1f64.to_radians(),
             reid: ReidModel::Split,
             r_imp_rad: 35f64.to_radians(),
+            front_end: FrontEndKind::Model,
         }
     }
 }
@@ -258,13 +283,23 @@ impl World {
             path: path.display().to_string(),
             message: e.to_string(),
         })?;
-        World::from_toml(&text).map_err(|e| match e {
+        let mut world = World::from_toml(&text).map_err(|e| match e {
             SitlError::InvalidWorld { field, message } => SitlError::InvalidWorld {
                 field: format!("{}: {field}", path.display()),
                 message,
             },
             other => other,
-        })
+        })?;
+        // A texture named in the file is relative to the file, as a user writing it expects.
+        let dir = path.parent().unwrap_or(Path::new("."));
+        for look in &mut world.looks {
+            if let Some(t) = &look.texture
+                && t.is_relative()
+            {
+                look.texture = Some(dir.join(t));
+            }
+        }
+        Ok(world)
     }
 
     /// Parses and validates a world from TOML text.
@@ -320,7 +355,26 @@ impl World {
             elevation_sigma_rad: deg(c.elevation_sigma_deg, d0.elevation_sigma_rad),
             reid,
             r_imp_rad: deg(c.r_imp_deg, d0.r_imp_rad),
+            front_end: c.front_end.as_deref().unwrap_or("model").parse()?,
         };
+        let mut image = ImageParams::for_camera(&camera);
+        {
+            let k = &mut image.intrinsics;
+            let (w, h) = (
+                c.width_px.unwrap_or(k.width_px),
+                c.height_px.unwrap_or(k.height_px),
+            );
+            *k = sightline_render::Intrinsics::from_fov(camera.hfov_rad, w, h);
+            k.fx_px = c.fx_px.unwrap_or(k.fx_px);
+            k.fy_px = c.fy_px.unwrap_or(k.fy_px);
+            k.cx_px = c.cx_px.unwrap_or(k.cx_px);
+            k.cy_px = c.cy_px.unwrap_or(k.cy_px);
+        }
+        image.sensor.noise_sigma_dn = c.noise_sigma_dn.unwrap_or(image.sensor.noise_sigma_dn);
+        image.texture_px = c.texture_px.unwrap_or(image.texture_px);
+        image.min_visible_px = c.min_visible_px.unwrap_or(image.min_visible_px);
+        let box_size_m = c.box_size_m.unwrap_or(DEFAULT_BOX_M);
+        let mut looks = Vec::with_capacity(file.landmarks.len());
         let dr = file.drift.unwrap_or_default();
         let dd = DriftParams::default();
         let drift = DriftParams {
@@ -369,6 +423,11 @@ impl World {
                 p_world,
                 facet,
             });
+            looks.push(LandmarkLook {
+                size_m: l.size_m.unwrap_or(box_size_m),
+                yaw_rad: l.yaw_deg.unwrap_or(0.0).to_radians(),
+                texture: l.texture.as_ref().map(Into::into),
+            });
         }
         let world = World {
             name: file.name.unwrap_or_else(|| "unnamed".into()),
@@ -384,7 +443,10 @@ impl World {
             goal_world: vec3("goal.p_enu_m", file.goal.p_enu_m)?,
             ground_z_m: file.ground_z_m.unwrap_or(0.0),
             landmarks,
+            looks,
             camera,
+            image,
+            matcher: file.matcher.unwrap_or_default(),
             drift,
             origin_at_boot: o.at_boot.unwrap_or(true),
             odometry_reset_at_s: file.odometry.as_ref().and_then(|f| f.reset_at_s),
@@ -495,6 +557,71 @@ impl World {
             d.yaw_sigma_rad_per_sqrt_m >= 0.0,
             "must be non-negative",
         )?;
+        for (i, look) in self.looks.iter().enumerate() {
+            for (k, v) in look.size_m.iter().enumerate() {
+                field(
+                    &format!("landmarks[{i}].size_m[{k}]"),
+                    *v,
+                    *v > 0.0,
+                    "must be positive (metres)",
+                )?;
+            }
+            field(
+                &format!("landmarks[{i}].yaw_deg"),
+                look.yaw_rad,
+                true,
+                "is not finite",
+            )?;
+        }
+        if self.looks.len() != self.landmarks.len() {
+            return Err(SitlError::InvalidWorld {
+                field: "landmarks".into(),
+                message: format!(
+                    "{} looks for {} landmarks",
+                    self.looks.len(),
+                    self.landmarks.len()
+                ),
+            });
+        }
+        let k = &self.image.intrinsics;
+        field(
+            "camera.width_px",
+            f64::from(k.width_px),
+            k.width_px >= 16 && k.width_px <= 8192,
+            "must lie in [16, 8192]",
+        )?;
+        field(
+            "camera.height_px",
+            f64::from(k.height_px),
+            k.height_px >= 16 && k.height_px <= 8192,
+            "must lie in [16, 8192]",
+        )?;
+        field("camera.fx_px", k.fx_px, k.fx_px > 0.0, "must be positive")?;
+        field("camera.fy_px", k.fy_px, k.fy_px > 0.0, "must be positive")?;
+        field(
+            "camera.cx_px",
+            k.cx_px,
+            k.cx_px > 0.0 && k.cx_px < f64::from(k.width_px),
+            "puts the principal point outside the image (0, width_px)",
+        )?;
+        field(
+            "camera.cy_px",
+            k.cy_px,
+            k.cy_px > 0.0 && k.cy_px < f64::from(k.height_px),
+            "puts the principal point outside the image (0, height_px)",
+        )?;
+        field(
+            "camera.noise_sigma_dn",
+            self.image.sensor.noise_sigma_dn,
+            self.image.sensor.noise_sigma_dn >= 0.0,
+            "must be non-negative",
+        )?;
+        field(
+            "camera.texture_px",
+            f64::from(self.image.texture_px),
+            (16..=4096).contains(&self.image.texture_px),
+            "must lie in [16, 4096]",
+        )?;
         field("ground_z_m", self.ground_z_m, true, "is not finite")?;
         field("start.yaw_deg", self.start_yaw_rad, true, "is not finite")?;
         let above = self.start_world.z - self.ground_z_m;
@@ -540,8 +667,18 @@ impl World {
             airborne: false,
             goal_world: Vector3::new(240.0, rng.random_range(-40.0..40.0), 10.0),
             ground_z_m: 0.0,
+            looks: vec![
+                LandmarkLook {
+                    size_m: DEFAULT_BOX_M,
+                    yaw_rad: 0.0,
+                    texture: None,
+                };
+                n_landmarks
+            ],
             landmarks,
             camera: CameraParams::default(),
+            image: ImageParams::for_camera(&CameraParams::default()),
+            matcher: toml::Table::new(),
             drift: DriftParams::default(),
             origin_at_boot: true,
             odometry_reset_at_s: None,

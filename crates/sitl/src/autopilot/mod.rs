@@ -32,6 +32,7 @@ use mavlink::types::CharArray;
 use nalgebra::{Vector2, Vector3};
 use num_traits::FromPrimitive;
 
+use super::SitlError;
 use super::camera::Detection;
 use super::geodetic::GeoOrigin;
 use super::params::ParamTable;
@@ -234,8 +235,9 @@ pub struct Autopilot {
 }
 
 impl Autopilot {
-    /// An autopilot flying `world` from `seed`.
-    pub fn new(world: World, seed: u64, options: AutopilotOptions) -> Self {
+    /// An autopilot flying `world` from `seed`; an error when the world's camera front end
+    /// cannot be built.
+    pub fn new(world: World, seed: u64, options: AutopilotOptions) -> Result<Self, SitlError> {
         let params = ParamTable::arducopter(options.speedup);
         let mut vp = VehicleParams::default();
         params.apply(&mut vp);
@@ -246,8 +248,8 @@ impl Autopilot {
             dropout_s: world.odometry_dropout_s,
         };
         let home_alt_amsl_m = origin.alt_m + world.ground_z_m;
-        let sim = Simulation::new(world, vp, seed);
-        Autopilot {
+        let sim = Simulation::new(world, vp, seed)?;
+        Ok(Autopilot {
             sim,
             options,
             params,
@@ -272,7 +274,7 @@ impl Autopilot {
             rejected_values: 0,
             camera_heartbeat_us: BTreeMap::new(),
             out: Vec::new(),
-        }
+        })
     }
 
     /// The odometry faults scheduled.
@@ -285,7 +287,12 @@ impl Autopilot {
         self.odometry_faults = faults;
     }
 
-    /// The simulation (read-only).
+    /// The camera front end, mutably (to save its frames).
+    pub fn camera_mut(&mut self) -> &mut crate::front_end::FrontEnd {
+        self.sim.camera_mut()
+    }
+
+    /// The simulation (ground truth, the camera's bookkeeping).
     pub fn sim(&self) -> &Simulation {
         &self.sim
     }

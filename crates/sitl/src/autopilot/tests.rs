@@ -35,7 +35,7 @@ struct Bench {
 impl Bench {
     fn new() -> Self {
         Self {
-            ap: Autopilot::new(world(), 1, AutopilotOptions::default()),
+            ap: Autopilot::new(world(), 1, AutopilotOptions::default()).unwrap(),
             enc: [FrameEncoder::new(255, 190), FrameEncoder::new(1, 195)],
         }
     }
