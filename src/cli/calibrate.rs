@@ -13,7 +13,8 @@ pub struct CalibrateArgs {
     /// and the fitted calibration.toml.
     #[arg(long, default_value = "calibration")]
     out: PathBuf,
-    /// The small grid (Δazimuth by 15°, level, range ratio 1, two seeds) instead of the full one.
+    /// The small grid (Δazimuth by 10°, Δelevation 0 and 30°, range ratio 1, two seeds, both reference views) instead
+    /// of the full one.
     #[arg(long)]
     small: bool,
     /// Seeds (landmarks and sensor noise), comma-separated (default: the grid's).

@@ -56,16 +56,17 @@ impl CalibrationGrid {
         }
     }
 
-    /// A small grid for tests: Δazimuth 0–90° by 15°, level, range ratio 1, one reference view.
+    /// A small grid for tests: Δazimuth 0–90° by 10°, Δelevation 0 and 30°, range ratio 1,
+    /// the full grid's two reference views, two seeds (80 queries, a few seconds).
     pub fn small() -> Self {
         CalibrationGrid {
-            d_azimuth_deg: (0..=6).map(|k| f64::from(k) * 15.0).collect(),
-            d_elevation_deg: vec![0.0],
+            d_azimuth_deg: (0..=9).map(|k| f64::from(k) * 10.0).collect(),
+            d_elevation_deg: vec![0.0, 30.0],
             range_ratio: vec![1.0],
-            reference_azimuth_deg: vec![0.0],
+            reference_azimuth_deg: vec![0.0, 30.0],
             reference_elevation_deg: 10.0,
             reference_range_m: 25.0,
-            seeds: vec![1, 2],
+            seeds: vec![5, 6],
             distractors: 2,
         }
     }
@@ -432,7 +433,7 @@ pub fn figure(c: &Calibration) -> String {
         "probability",
     );
     plot.subtitle = Some(format!(
-        "fit at range ratio 1: r_IMP = {:.1}°, width = {:.1}°; wrong-match rate {:.1} %; {} queries",
+        "fit at range ratio 1: r_IMP = {:.1}°, width = {:.1}° (the thesis: 30–40°); wrong-match rate {:.1} %; {} queries",
         c.fit.r_imp_deg,
         c.fit.soft_width_deg,
         100.0 * c.wrong_match_rate,
@@ -478,7 +479,7 @@ pub fn figure(c: &Calibration) -> String {
         label: Some("fitted logistic (range ratio 1)".into()),
         points: (0..=90)
             .map(|a| {
-                let a = f64::from(a) * 1.2;
+                let a = f64::from(a);
                 (
                     a,
                     1.0 / (1.0 + ((a - f.r_imp_deg) / f.soft_width_deg).exp()),
@@ -493,11 +494,6 @@ pub fn figure(c: &Calibration) -> String {
         x: f.r_imp_deg,
         caption: format!("r_IMP {:.1}°", f.r_imp_deg),
         color: "#000000".into(),
-    });
-    plot.vlines.push(VLine {
-        x: 35.0,
-        caption: "thesis 35°".into(),
-        color: "#888888".into(),
     });
     plot.render()
 }
@@ -576,6 +572,15 @@ mod tests {
             "{c:?}"
         );
         assert!(figure(&c).contains("<svg"));
+        // The shipped calibration (the full grid) agrees with this small one.
+        let shipped: toml::Table =
+            toml::from_str(include_str!("../../../config/calibration/sift.toml")).unwrap();
+        let r = shipped["reid"]["r_imp_deg"].as_float().unwrap();
+        assert!(
+            (c.fit.r_imp_deg - r).abs() < 10.0,
+            "small grid {:?}, shipped {r}",
+            c.fit
+        );
         assert!(calibration_toml(&c, "test").contains("r_imp_deg = "));
     }
 }
