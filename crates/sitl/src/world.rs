@@ -760,6 +760,53 @@ mod tests {
     }
 
     #[test]
+    fn the_rendering_cameras_bad_values_name_the_key_and_value() {
+        let text = MINIMAL.replace("id = 1", "id = 1\nsize_m = [6.0, 0.0, 8.0]");
+        let err = World::from_toml(&text).unwrap_err().to_string();
+        assert!(
+            err.contains("landmarks[0].size_m[1]") && err.contains('0'),
+            "{err}"
+        );
+        let text = MINIMAL.replace("id = 1", "id = 1\nsize_m = [6.0, -2.0, 8.0]");
+        let err = World::from_toml(&text).unwrap_err().to_string();
+        assert!(
+            err.contains("landmarks[0].size_m[1]") && err.contains("-2"),
+            "{err}"
+        );
+        let text = MINIMAL.replace("[goal]", "[camera]\ncx_px = 700.0\n[goal]");
+        let err = World::from_toml(&text).unwrap_err().to_string();
+        assert!(err.contains("camera.cx_px") && err.contains("700"), "{err}");
+        let text = MINIMAL.replace("[goal]", "[camera]\nfront_end = \"eyes\"\n[goal]");
+        let err = World::from_toml(&text).unwrap_err().to_string();
+        assert!(
+            err.contains("camera.front_end") && err.contains("eyes"),
+            "{err}"
+        );
+        let w =
+            World::from_toml(&MINIMAL.replace("[goal]", "[camera]\nfront_end = \"sift\"\n[goal]"))
+                .unwrap();
+        assert_eq!(w.camera.front_end, FrontEndKind::Sift);
+    }
+
+    #[test]
+    fn a_texture_named_in_a_world_file_is_relative_to_the_file() {
+        let dir = std::env::temp_dir().join(format!("sightline-world-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("w.toml");
+        std::fs::write(
+            &path,
+            MINIMAL.replace("id = 1", "id = 1\ntexture = \"face.png\""),
+        )
+        .unwrap();
+        let w = World::load(&path).unwrap();
+        assert_eq!(
+            w.looks[0].texture.as_deref(),
+            Some(dir.join("face.png").as_path())
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn random_worlds_are_seeded() {
         assert_eq!(World::random(3, 10), World::random(3, 10));
         assert_ne!(World::random(3, 10), World::random(4, 10));
