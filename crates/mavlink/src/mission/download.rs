@@ -258,7 +258,7 @@ impl MissionDownloader {
         }
         match self.transfer.on_tick(now_s) {
             Tick::Wait => Vec::new(),
-            Tick::Resend(m) => vec![m],
+            Tick::Resend(m) => vec![*m],
             Tick::GiveUp => {
                 self.finish(TransferResult::Timeout);
                 Vec::new()

@@ -508,7 +508,7 @@ impl MissionServer {
         let (partner, t) = (u.partner, u.mission_type);
         match u.transfer.on_tick(now_s) {
             Tick::Wait => Vec::new(),
-            Tick::Resend(req) => vec![req],
+            Tick::Resend(req) => vec![*req],
             Tick::GiveUp => {
                 self.upload = None;
                 vec![self.ack(

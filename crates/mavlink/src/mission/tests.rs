@@ -963,3 +963,143 @@ fn download_of_an_empty_plan_and_timeouts() {
     assert_eq!(down.result(), Some(&UploadResult::InvalidSequence));
     assert_eq!(down.opaque_id(), 77);
 }
+
+// ---- the retry rule both directions share (transfer.rs) ----
+
+/// Pins the rule of `transfer.rs` in both directions: progress refills the budget; our own
+/// resends (deadline passed, or re-asking after an out-of-sequence answer) spend it; answering
+/// the partner's repeat restarts the deadline without refilling; a duplicate answer changes
+/// nothing. Before the split the uploader refilled on every request and the downloader on every
+/// request it sent, so the two gave up at different times for the same losses.
+#[test]
+fn both_directions_spend_and_refill_retries_by_one_rule() {
+    let t = MavMissionType::MAV_MISSION_TYPE_MISSION;
+    // Upload: the vehicle's repeat is answered but does not refill the budget.
+    let mut up = uploader(2);
+    up.start(0.0);
+    assert_eq!(
+        sent_item_seq(&up.on_message(VEHICLE, &request_int(0, t), 0.1)),
+        Some(0)
+    );
+    assert_eq!(up.transfer().retries_left(), Some(5));
+    assert_eq!(sent_item_seq(&up.on_tick(1.6)), Some(0), "deadline passed");
+    assert_eq!(up.transfer().retries_left(), Some(4));
+    assert_eq!(
+        sent_item_seq(&up.on_message(VEHICLE, &request_int(0, t), 2.0)),
+        Some(0),
+        "the vehicle asks again: answered"
+    );
+    assert_eq!(up.transfer().retries_left(), Some(4), "not refilled");
+    assert_eq!(
+        up.transfer().deadline_s(),
+        Some(3.5),
+        "but the deadline restarts"
+    );
+    assert!(up.on_tick(3.4).is_empty());
+    let mut gave_up_at = None;
+    for i in 0..=40 {
+        let now = 3.5 + f64::from(i) * 0.5;
+        up.on_tick(now);
+        if up.result().is_some() {
+            gave_up_at = Some(now);
+            break;
+        }
+    }
+    assert_eq!(up.result(), Some(&TransferResult::Timeout));
+    assert_eq!(
+        gave_up_at,
+        Some(9.5),
+        "4 more resends at 3.5 … 8.0, then 1.5 s"
+    );
+    assert_eq!((up.resends(), up.rerequests()), (5, 1));
+    // A request for a new item is progress: the budget is full again.
+    let mut up = uploader(2);
+    up.start(0.0);
+    up.on_message(VEHICLE, &request_int(0, t), 0.1);
+    up.on_tick(1.6);
+    up.on_message(VEHICLE, &request_int(1, t), 1.7);
+    assert_eq!(up.transfer().retries_left(), Some(5));
+
+    // Download: a duplicate item changes nothing; an item ahead of sequence is re-asked at once
+    // and spends a retry, so a vehicle that keeps answering wrongly ends in Timeout.
+    let mut down = MissionDownloader::new(UploaderConfig::default(), t);
+    down.start(0.0);
+    let c = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 3,
+        target_system: 255,
+        target_component: 190,
+        mission_type: t,
+        opaque_id: 0,
+    });
+    assert_eq!(
+        requested_seq(&down.on_message(VEHICLE, &c.clone().into(), 0.1)),
+        Some((0, true))
+    );
+    let item = |seq: u16| {
+        let mut i = wp(seq, 1, 1, 1.0);
+        (i.target_system, i.target_component) = (255, 190);
+        DialectMessage::from(MavMessage::MISSION_ITEM_INT(i))
+    };
+    assert_eq!(
+        requested_seq(&down.on_message(VEHICLE, &item(0), 0.2)),
+        Some((1, true))
+    );
+    assert_eq!(down.transfer().retries_left(), Some(5));
+    assert_eq!(down.transfer().deadline_s(), Some(1.7));
+    assert!(
+        down.on_message(VEHICLE, &item(0), 1.0).is_empty(),
+        "duplicate"
+    );
+    assert!(
+        down.on_message(VEHICLE, &c.into(), 1.0).is_empty(),
+        "second COUNT"
+    );
+    assert_eq!(down.transfer().retries_left(), Some(5));
+    assert_eq!(
+        down.transfer().deadline_s(),
+        Some(1.7),
+        "the deadline stays"
+    );
+    for left in (0..5).rev() {
+        assert_eq!(
+            requested_seq(&down.on_message(VEHICLE, &item(2), 1.1)),
+            Some((1, true)),
+            "out of sequence: item 1 asked for again at once"
+        );
+        assert_eq!(down.transfer().retries_left(), Some(left));
+    }
+    assert!(down.on_message(VEHICLE, &item(2), 1.2).is_empty());
+    assert_eq!(down.result(), Some(&TransferResult::Timeout));
+    assert_eq!((down.resends(), down.rerequests()), (5, 0));
+    assert_eq!(down.items().len(), 1);
+}
+
+/// The vehicle's server runs on the same machine with its own policy: no retry limit, a
+/// deadline of `give_up_s` after the last item, and an out-of-order item re-requested at once.
+#[test]
+fn the_server_re_requests_out_of_order_items_through_the_same_machine() {
+    let mut server = MissionServer::new(MissionServerConfig::default());
+    let t = MavMissionType::MAV_MISSION_TYPE_MISSION;
+    let items = plan(2);
+    server.on_message(GCS, &count(3, t), 0.0);
+    server.on_message(GCS, &item_msg(&items[0], t), 0.5);
+    for k in 0..20 {
+        assert_eq!(
+            requested_seq(&server.on_message(
+                GCS,
+                &item_msg(&items[2], t),
+                0.6 + f64::from(k) * 0.1
+            )),
+            Some((1, true))
+        );
+    }
+    assert!(server.upload_in_progress(), "no retry limit on the vehicle");
+    // Give-up counts from the last progress (0.5 s), not from the last re-request.
+    assert_eq!(requested_seq(&server.on_tick(8.4)), Some((1, true)));
+    let ack = ack_of(&server.on_tick(8.5)).expect("gives up");
+    assert_eq!(
+        ack.mavtype,
+        MavMissionResult::MAV_MISSION_OPERATION_CANCELLED
+    );
+    assert!(!server.upload_in_progress());
+}

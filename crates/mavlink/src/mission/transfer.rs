@@ -56,8 +56,8 @@ impl From<&TransferConfig> for RetryPolicy {
 pub enum Tick {
     /// Nothing pending, or its deadline not reached.
     Wait,
-    /// The deadline passed: send this again (one retry spent).
-    Resend(DialectMessage),
+    /// The deadline passed: send this again (one retry spent). Boxed: a message is ~300 bytes.
+    Resend(Box<DialectMessage>),
     /// No retries left, or no progress for `give_up_s`: the transfer has failed and holds
     /// nothing pending any more.
     GiveUp,
@@ -164,7 +164,7 @@ impl Transfer {
         p.retries_left -= 1;
         p.sent_s = now_s;
         self.resends += 1;
-        Tick::Resend(p.msg.clone())
+        Tick::Resend(Box::new(p.msg.clone()))
     }
 
     /// The transfer ended: nothing is pending any more.

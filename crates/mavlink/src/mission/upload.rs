@@ -240,7 +240,7 @@ impl MissionUploader {
         }
         match self.transfer.on_tick(now_s) {
             Tick::Wait => Vec::new(),
-            Tick::Resend(m) => vec![m],
+            Tick::Resend(m) => vec![*m],
             Tick::GiveUp => {
                 self.finish(TransferResult::Timeout);
                 Vec::new()
