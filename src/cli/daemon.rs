@@ -9,6 +9,7 @@ use anyhow::Context;
 use sightline::daemon::config::DaemonConfig;
 use sightline::daemon::{replay, runtime};
 use sightline::estimation::smoother::SmootherParams;
+use sightline::mav::transport::Endpoint;
 use sightline::perception::IdentificationMode;
 use sightline::rig::demo;
 use tokio_util::sync::CancellationToken;
@@ -70,9 +71,24 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     init_logs(true);
     let _ = args.verbose;
     let mut config = DaemonConfig::load(&args.config)?;
-    if let Some(c) = args.connect {
-        config.link.connect = c;
-    }
+    let from = match args.connect {
+        Some(c) => {
+            config.link.connect = c;
+            "--connect".to_string()
+        }
+        None => format!("link.connect in {}", args.config.display()),
+    };
+    // The daemon opens the link later; the one endpoint grammar checks the text now, so a typo
+    // fails before anything starts and the message says where the text came from.
+    let endpoint: Endpoint = config
+        .link
+        .connect
+        .parse()
+        .with_context(|| from.clone())?;
+    anyhow::ensure!(
+        !matches!(endpoint, Endpoint::TcpIn(_)),
+        "{from}: {endpoint}: the daemon connects to the vehicle; tcpin: is the SITL's (use tcp:HOST:PORT)"
+    );
     let mode = match &args.planner {
         Some(p) => parse_mode(p)?,
         None => config.planning.mode,

@@ -66,6 +66,7 @@
 //! `.into()` into [`dialect::DialectMessage`]; ours is [`dialect::LANDMARK_OBSERVATION_DATA`].
 pub mod adapter;
 pub mod dialect;
+pub mod endpoint;
 pub mod frame;
 pub mod mission;
 pub mod transport;

@@ -8,25 +8,23 @@
 
 use super::dialect::DialectMessage;
 use super::frame::{DecodeEvent, DecodeStats, Frame, FrameDecoder, FrameEncoder, FrameError};
+pub use super::endpoint::{Endpoint, EndpointError};
 use std::collections::BTreeMap;
 use std::fmt;
-use std::net::{SocketAddr, ToSocketAddrs};
-use std::str::FromStr;
+use std::net::SocketAddr;
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
 /// Errors of the transport layer.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
-    /// The endpoint string is not `udpin:HOST:PORT`, `udpout:HOST:PORT` or `tcpin:HOST:PORT`.
-    #[error(
-        "endpoint {endpoint:?}: {reason} (expected udpin:HOST:PORT, udpout:HOST:PORT or tcpin:HOST:PORT)"
-    )]
-    BadEndpoint {
-        /// The string given.
-        endpoint: String,
-        /// What is wrong with it.
-        reason: String,
+    /// A well-formed endpoint of a kind this link cannot serve (a UDP link given `tcp:`).
+    #[error("endpoint {endpoint}: {reason}")]
+    UnsupportedEndpoint {
+        /// The endpoint given.
+        endpoint: Endpoint,
+        /// What this link serves instead.
+        reason: &'static str,
     },
     /// A socket operation failed.
     #[error("{op} on {addr}: {source}")]
@@ -45,54 +43,6 @@ pub enum TransportError {
     /// The other end of an in-memory link is gone.
     #[error("in-memory link closed")]
     Closed,
-}
-
-/// Where a UDP link listens or sends.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Endpoint {
-    /// `udpin:HOST:PORT`: bind there, answer every peer that sends to us.
-    UdpIn(SocketAddr),
-    /// `udpout:HOST:PORT`: send to that address from an ephemeral port, answer whoever replies
-    /// (ArduPilot SITL's outputs behave so; a client listening with `udpin:` connects).
-    UdpOut(SocketAddr),
-    /// `tcpin:HOST:PORT`: listen there and serve every client that connects (ArduPilot's SITL
-    /// serves TCP 5760). Only the SITL's wiring serves it; [`UdpLink`] refuses it.
-    TcpIn(SocketAddr),
-}
-
-impl FromStr for Endpoint {
-    type Err = TransportError;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = |reason: &str| TransportError::BadEndpoint {
-            endpoint: s.to_string(),
-            reason: reason.to_string(),
-        };
-        let (kind, rest) = s.split_once(':').ok_or_else(|| bad("missing scheme"))?;
-        // Accept MAVSDK-style `udpin://HOST:PORT` too.
-        let rest = rest.strip_prefix("//").unwrap_or(rest);
-        let addr = rest
-            .to_socket_addrs()
-            .map_err(|e| bad(&format!("cannot resolve {rest:?}: {e}")))?
-            .next()
-            .ok_or_else(|| bad(&format!("{rest:?} resolves to no address")))?;
-        match kind {
-            "udpin" => Ok(Self::UdpIn(addr)),
-            "udpout" => Ok(Self::UdpOut(addr)),
-            "tcpin" => Ok(Self::TcpIn(addr)),
-            other => Err(bad(&format!("unknown scheme {other:?}"))),
-        }
-    }
-}
-
-impl fmt::Display for Endpoint {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Self::UdpIn(a) => write!(f, "udpin:{a}"),
-            Self::UdpOut(a) => write!(f, "udpout:{a}"),
-            Self::TcpIn(a) => write!(f, "tcpin:{a}"),
-        }
-    }
 }
 
 /// Identity of the peer a frame came from or goes to.
@@ -188,16 +138,16 @@ pub struct UdpLink {
 impl UdpLink {
     /// Opens the socket for `endpoint`, sending as `sysid`/`compid` (inside a tokio runtime).
     pub async fn open(endpoint: Endpoint, sysid: u8, compid: u8) -> Result<Self, TransportError> {
-        let bind_addr: SocketAddr = match endpoint {
-            Endpoint::TcpIn(_) => {
-                return Err(TransportError::BadEndpoint {
-                    endpoint: endpoint.to_string(),
-                    reason: "a UDP link cannot serve TCP".into(),
+        let (bind_addr, target) = match &endpoint {
+            Endpoint::UdpIn(a) => (*a, None),
+            Endpoint::UdpOut(t) if t.is_ipv4() => (SocketAddr::from(([0, 0, 0, 0], 0)), Some(*t)),
+            Endpoint::UdpOut(t) => (SocketAddr::from(([0u16; 8], 0)), Some(*t)),
+            other => {
+                return Err(TransportError::UnsupportedEndpoint {
+                    endpoint: other.clone(),
+                    reason: "a UDP link serves udpin: and udpout: only",
                 });
             }
-            Endpoint::UdpIn(a) => a,
-            Endpoint::UdpOut(target) if target.is_ipv4() => SocketAddr::from(([0, 0, 0, 0], 0)),
-            Endpoint::UdpOut(_) => SocketAddr::from(([0u16; 8], 0)),
         };
         let io_err = |op: &'static str| {
             move |source| TransportError::Io {
@@ -226,15 +176,15 @@ impl UdpLink {
             stats: LinkStats::default(),
             buf: vec![0u8; 65536],
         };
-        if let Endpoint::UdpOut(target) = endpoint {
+        if let Some(target) = target {
             link.add_peer(target, true);
         }
         Ok(link)
     }
 
     /// The endpoint this link was opened with.
-    pub fn endpoint(&self) -> Endpoint {
-        self.endpoint
+    pub fn endpoint(&self) -> &Endpoint {
+        &self.endpoint
     }
 
     /// The local address of the socket (useful when bound to port 0).
@@ -486,29 +436,13 @@ mod tests {
         .into()
     }
 
-    #[test]
-    fn endpoints_parse_and_name_what_is_wrong() {
-        assert_eq!(
-            "udpin:127.0.0.1:14550".parse::<Endpoint>().unwrap(),
-            Endpoint::UdpIn(SocketAddr::from(([127, 0, 0, 1], 14550)))
-        );
-        assert_eq!(
-            "udpout://127.0.0.1:14551".parse::<Endpoint>().unwrap(),
-            Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 14551)))
-        );
-        let e = "tcp:127.0.0.1:1"
-            .parse::<Endpoint>()
+    #[tokio::test]
+    async fn a_udp_link_refuses_other_kinds_naming_the_endpoint() {
+        let e = UdpLink::open("tcp:127.0.0.1:5760".parse().unwrap(), 1, 1)
+            .await
             .unwrap_err()
             .to_string();
-        assert!(
-            e.contains("\"tcp\"") && e.contains("tcp:127.0.0.1:1"),
-            "{e}"
-        );
-        let e = "udpin:127.0.0.1"
-            .parse::<Endpoint>()
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("udpin:127.0.0.1"), "{e}");
+        assert!(e.contains("tcp:127.0.0.1:5760") && e.contains("udpin"), "{e}");
     }
 
     #[test]

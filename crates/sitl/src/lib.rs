@@ -19,20 +19,64 @@ pub mod sim;
 pub mod vehicle;
 pub mod world;
 
-/// Errors of the SITL layer.
+/// Errors of the SITL layer; each keeps the error it came from as its source.
 #[derive(Debug, thiserror::Error)]
 pub enum SitlError {
-    /// A world file could not be read.
-    #[error("cannot read {path}: {message}")]
+    /// A file could not be read or written.
+    #[error("{path}: cannot {op}: {source}")]
     Io {
         /// The file.
-        path: String,
-        /// The operating system's message.
-        message: String,
+        path: std::path::PathBuf,
+        /// What was attempted ("read", "create").
+        op: &'static str,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
     },
     /// A link could not be opened or used.
-    #[error("link: {0}")]
-    Link(String),
+    #[error("link {endpoint}: {op}: {source}")]
+    Link {
+        /// The endpoint, as given.
+        endpoint: String,
+        /// What was attempted ("bind", "register", ...).
+        op: &'static str,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Nothing to serve.
+    #[error("need at least one endpoint (--out, --gcs or --companion)")]
+    NoEndpoint,
+    /// A well-formed endpoint the SITL does not serve.
+    #[error(
+        "endpoint {endpoint}: the SITL serves udpin:, udpout: and tcpin: (a vehicle listens, it does not dial out)"
+    )]
+    UnsupportedEndpoint {
+        /// The endpoint given.
+        endpoint: sightline_mavlink::endpoint::Endpoint,
+    },
+    /// A world file is not TOML or does not fit the schema; the source names line, column and key.
+    #[error("invalid world {file}: {source}")]
+    WorldToml {
+        /// The file, or `(text)` when parsed from a string.
+        file: String,
+        /// The TOML error.
+        #[source]
+        source: Box<toml::de::Error>,
+    },
+    /// A number in a `random:SEED:N` world specification does not parse.
+    #[error("--world {spec:?}: {part} {value:?} is not a number: {source}")]
+    WorldSpec {
+        /// The specification given.
+        spec: String,
+        /// Which number ("SEED", "N").
+        part: &'static str,
+        /// Its text.
+        value: String,
+        /// The parse error.
+        #[source]
+        source: std::num::ParseIntError,
+    },
     /// A world file or world value is invalid.
     #[error("invalid world: {field}: {message}")]
     InvalidWorld {

@@ -558,9 +558,17 @@ fn frame_target(f: &Frame) -> Option<(u8, Option<u8>)> {
 /// Runs the SITL until `shutdown` fires or `max_time_s` of virtual time has passed.
 pub async fn run(config: SitlConfig, shutdown: CancellationToken) -> Result<RunReport, SitlError> {
     if config.endpoints.is_empty() {
-        return Err(SitlError::Link(
-            "need at least one endpoint (--out, --gcs or --companion)".into(),
-        ));
+        return Err(SitlError::NoEndpoint);
+    }
+    // Refused before any socket opens, so a bad list leaves nothing half-started.
+    if let Some(e) = config
+        .endpoints
+        .iter()
+        .find(|e| matches!(e, Endpoint::TcpOut(_) | Endpoint::Serial { .. }))
+    {
+        return Err(SitlError::UnsupportedEndpoint {
+            endpoint: e.clone(),
+        });
     }
     let speed = config.speed;
     let mut ap = Autopilot::new(
@@ -591,45 +599,57 @@ pub async fn run(config: SitlConfig, shutdown: CancellationToken) -> Result<RunR
     let next_conn = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
     let mut tasks = Vec::new();
     for (ep, e) in config.endpoints.iter().enumerate() {
-        let link_err = |op: &str, err: std::io::Error| SitlError::Link(format!("{e}: {op}: {err}"));
-        match *e {
+        let link_err = |op: &'static str| {
+            move |source: std::io::Error| SitlError::Link {
+                endpoint: e.to_string(),
+                op,
+                source,
+            }
+        };
+        match e {
             Endpoint::UdpIn(_) | Endpoint::UdpOut(_) => {
-                let bind: SocketAddr = match *e {
-                    Endpoint::UdpIn(a) => a,
+                let bind: SocketAddr = match e {
+                    Endpoint::UdpIn(a) => *a,
                     Endpoint::UdpOut(t) if t.is_ipv4() => SocketAddr::from(([0, 0, 0, 0], 0)),
                     _ => SocketAddr::from(([0u16; 8], 0)),
                 };
-                let s = std::net::UdpSocket::bind(bind).map_err(|er| link_err("bind", er))?;
+                let s = std::net::UdpSocket::bind(bind).map_err(link_err("bind"))?;
                 s.set_nonblocking(true)
-                    .map_err(|er| link_err("set_nonblocking", er))?;
-                let send = s.try_clone().map_err(|er| link_err("clone", er))?;
+                    .map_err(link_err("set_nonblocking"))?;
+                let send = s.try_clone().map_err(link_err("clone"))?;
                 let local = s.local_addr().map(|a| a.to_string()).unwrap_or_default();
                 let sock =
-                    tokio::net::UdpSocket::from_std(s).map_err(|er| link_err("register", er))?;
+                    tokio::net::UdpSocket::from_std(s).map_err(link_err("register"))?;
                 tasks.push(tokio::spawn(udp_reader(ep, sock, tx.clone())));
                 net.udp.push(Some(send));
                 tracing::info!(endpoint = %e, local = %local, "sitl endpoint open");
-                if let Endpoint::UdpOut(target) = *e {
-                    net.add_peer(&mut ap, PeerKey::Udp { ep, addr: target }, true, None);
+                if let Endpoint::UdpOut(target) = e {
+                    net.add_peer(&mut ap, PeerKey::Udp { ep, addr: *target }, true, None);
                 }
             }
             Endpoint::TcpIn(a) => {
                 let l = tokio::net::TcpListener::bind(a)
                     .await
-                    .map_err(|er| link_err("bind", er))?;
+                    .map_err(link_err("bind"))?;
                 let local = l.local_addr().map(|a| a.to_string()).unwrap_or_default();
                 tracing::info!(endpoint = %e, local = %local, "sitl endpoint open");
                 tasks.push(tokio::spawn(tcp_acceptor(l, tx.clone(), next_conn.clone())));
                 net.udp.push(None);
+            }
+            Endpoint::TcpOut(_) | Endpoint::Serial { .. } => {
+                return Err(SitlError::UnsupportedEndpoint {
+                    endpoint: e.clone(),
+                });
             }
         }
     }
     drop(tx);
     let mut truth_file = match &config.truth {
         Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(
-            |e| SitlError::Io {
-                path: p.display().to_string(),
-                message: e.to_string(),
+            |source| SitlError::Io {
+                path: p.clone(),
+                op: "create",
+                source,
             },
         )?)),
         None => None,

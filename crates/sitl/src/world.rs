@@ -254,14 +254,19 @@ fn vec3(field_name: &str, v: [f64; 3]) -> Result<Vector3<f64>, SitlError> {
 impl World {
     /// Reads and validates a world file.
     pub fn load(path: &Path) -> Result<World, SitlError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SitlError::Io {
-            path: path.display().to_string(),
-            message: e.to_string(),
+        let text = std::fs::read_to_string(path).map_err(|source| SitlError::Io {
+            path: path.to_path_buf(),
+            op: "read",
+            source,
         })?;
         World::from_toml(&text).map_err(|e| match e {
             SitlError::InvalidWorld { field, message } => SitlError::InvalidWorld {
                 field: format!("{}: {field}", path.display()),
                 message,
+            },
+            SitlError::WorldToml { source, .. } => SitlError::WorldToml {
+                file: path.display().to_string(),
+                source,
             },
             other => other,
         })
@@ -269,9 +274,9 @@ impl World {
 
     /// Parses and validates a world from TOML text.
     pub fn from_toml(text: &str) -> Result<World, SitlError> {
-        let file: WorldFile = toml::from_str(text).map_err(|e| SitlError::InvalidWorld {
-            field: "toml".into(),
-            message: e.to_string(),
+        let file: WorldFile = toml::from_str(text).map_err(|source| SitlError::WorldToml {
+            file: "(text)".into(),
+            source: Box::new(source),
         })?;
         let o = &file.origin;
         field(
@@ -556,9 +561,18 @@ impl World {
                 field: "--world".into(),
                 message: format!("{spec:?} is not random:SEED:N (e.g. random:7:12)"),
             };
+            let number = |part: &'static str, value: Option<&str>| {
+                let value = value.ok_or_else(bad)?;
+                value.parse::<u64>().map_err(|source| SitlError::WorldSpec {
+                    spec: spec.to_string(),
+                    part,
+                    value: value.to_string(),
+                    source,
+                })
+            };
             let mut parts = rest.split(':');
-            let seed: u64 = parts.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
-            let n: usize = parts.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
+            let seed = number("SEED", parts.next())?;
+            let n = usize::try_from(number("N", parts.next())?).map_err(|_| bad())?;
             if parts.next().is_some() || n > 10_000 {
                 return Err(bad());
             }
