@@ -80,11 +80,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitCode> {
     };
     // The daemon opens the link later; the one endpoint grammar checks the text now, so a typo
     // fails before anything starts and the message says where the text came from.
-    let endpoint: Endpoint = config
-        .link
-        .connect
-        .parse()
-        .with_context(|| from.clone())?;
+    let endpoint: Endpoint = config.link.connect.parse().with_context(|| from.clone())?;
     anyhow::ensure!(
         !matches!(endpoint, Endpoint::TcpIn(_)),
         "{from}: {endpoint}: the daemon connects to the vehicle; tcpin: is the SITL's (use tcp:HOST:PORT)"

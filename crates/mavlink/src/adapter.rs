@@ -21,6 +21,9 @@ use super::dialect::{
     ODOMETRY_DATA, SET_GPS_GLOBAL_ORIGIN_DATA,
 };
 use super::mission::{MissionUploader, UploaderConfig};
+use super::ned_enu::{
+    heading_deg_to_yaw_enu_rad, t_enu_ned, t_flu_frd, yaw_enu_rad_to_heading_deg,
+};
 use nalgebra::{Matrix3, Matrix6, Rotation3, UnitQuaternion, Vector3};
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -92,16 +95,6 @@ fn in_range(field: &'static str, value: f64, min: f64, max: f64) -> Result<f64, 
             max,
         })
     }
-}
-
-/// NED → ENU (also FRD → FLU composed with a yaw of 90°): a proper rotation, its own inverse.
-fn t_enu_ned() -> Matrix3<f64> {
-    Matrix3::new(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0)
-}
-
-/// FRD → FLU (rotation of π about x), its own inverse.
-fn t_flu_frd() -> Matrix3<f64> {
-    Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0))
 }
 
 /// Quality of an odometry sample as ODOMETRY reports it.
@@ -628,18 +621,6 @@ impl Waypoint {
             acceptance_radius_m: 0.0,
         }
     }
-}
-
-/// ENU yaw (rad, CCW from east) → MAVLink heading (deg, CW from north) in [0, 360).
-fn yaw_enu_rad_to_heading_deg(yaw_rad: f64) -> f64 {
-    (90.0 - yaw_rad.to_degrees()).rem_euclid(360.0)
-}
-
-/// MAVLink heading (deg, CW from north) → ENU yaw (rad) in (−π, π].
-fn heading_deg_to_yaw_enu_rad(heading_deg: f64) -> f64 {
-    let y = (90.0 - heading_deg).to_radians();
-    let w = y.rem_euclid(2.0 * PI);
-    if w > PI { w - 2.0 * PI } else { w }
 }
 
 /// A waypoint as MISSION_ITEM_INT (NAV_WAYPOINT in GLOBAL_RELATIVE_ALT_INT) with sequence `seq`.

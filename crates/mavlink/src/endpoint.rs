@@ -228,13 +228,25 @@ mod tests {
     #[test]
     fn errors_name_the_text_and_what_is_wrong() {
         let e = error("127.0.0.1:14550");
-        assert!(e.contains("\"127.0.0.1:14550\"") && e.contains("unknown scheme"), "{e}");
+        assert!(
+            e.contains("\"127.0.0.1:14550\"") && e.contains("unknown scheme"),
+            "{e}"
+        );
         let e = error("udp:127.0.0.1:1");
-        assert!(e.contains("\"udp:127.0.0.1:1\"") && e.contains("\"udp\""), "{e}");
+        assert!(
+            e.contains("\"udp:127.0.0.1:1\"") && e.contains("\"udp\""),
+            "{e}"
+        );
         let e = error("nothing");
-        assert!(e.contains("\"nothing\"") && e.contains("missing scheme"), "{e}");
+        assert!(
+            e.contains("\"nothing\"") && e.contains("missing scheme"),
+            "{e}"
+        );
         let e = error("udpin:127.0.0.1");
-        assert!(e.contains("udpin:127.0.0.1") && e.contains("HOST:PORT"), "{e}");
+        assert!(
+            e.contains("udpin:127.0.0.1") && e.contains("HOST:PORT"),
+            "{e}"
+        );
         let e = error("udpin:127.0.0.1:99999");
         assert!(e.contains("99999"), "{e}");
         let e = error("serial:/dev/ttyUSB0");

@@ -69,6 +69,7 @@ pub mod dialect;
 pub mod endpoint;
 pub mod frame;
 pub mod mission;
+pub mod ned_enu;
 pub mod transport;
 
 /// Every error of the MAVLink layer, for callers that handle them alike (the daemon's link task,

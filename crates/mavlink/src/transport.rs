@@ -7,8 +7,8 @@
 //! drops the frame and counts it. Nothing here decides vehicle behaviour.
 
 use super::dialect::DialectMessage;
-use super::frame::{DecodeEvent, DecodeStats, Frame, FrameDecoder, FrameEncoder, FrameError};
 pub use super::endpoint::{Endpoint, EndpointError};
+use super::frame::{DecodeEvent, DecodeStats, Frame, FrameDecoder, FrameEncoder, FrameError};
 use std::collections::BTreeMap;
 use std::fmt;
 use std::net::SocketAddr;
@@ -442,7 +442,10 @@ mod tests {
             .await
             .unwrap_err()
             .to_string();
-        assert!(e.contains("tcp:127.0.0.1:5760") && e.contains("udpin"), "{e}");
+        assert!(
+            e.contains("tcp:127.0.0.1:5760") && e.contains("udpin"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -618,8 +618,7 @@ pub async fn run(config: SitlConfig, shutdown: CancellationToken) -> Result<RunR
                     .map_err(link_err("set_nonblocking"))?;
                 let send = s.try_clone().map_err(link_err("clone"))?;
                 let local = s.local_addr().map(|a| a.to_string()).unwrap_or_default();
-                let sock =
-                    tokio::net::UdpSocket::from_std(s).map_err(link_err("register"))?;
+                let sock = tokio::net::UdpSocket::from_std(s).map_err(link_err("register"))?;
                 tasks.push(tokio::spawn(udp_reader(ep, sock, tx.clone())));
                 net.udp.push(Some(send));
                 tracing::info!(endpoint = %e, local = %local, "sitl endpoint open");

@@ -623,10 +623,11 @@ mod tests {
         let text = MINIMAL.replace("[goal]", "[camera]\nreid = \"magic\"\n[goal]");
         let err = World::from_toml(&text).unwrap_err().to_string();
         assert!(err.contains("camera.reid"), "{err}");
-        let err = World::from_toml("[origin]\nlat_deg = 1")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("toml"), "{err}");
+        // Schema errors keep the TOML error as their source, which names line and key.
+        let err = World::from_toml("[origin]\nlat_deg = 1").unwrap_err();
+        assert!(std::error::Error::source(&err).is_some());
+        let err = err.to_string();
+        assert!(err.contains("line 1") && err.contains("lon_deg"), "{err}");
         // A key we do not know, and a value of the wrong type, each named.
         let text = MINIMAL.replace("[goal]", "[camera]\nrange_metres = 30.0\n[goal]");
         let err = World::from_toml(&text).unwrap_err().to_string();
@@ -634,6 +635,20 @@ mod tests {
         let text = MINIMAL.replace("lat_deg = 32.0", "lat_deg = \"north\"");
         let err = World::from_toml(&text).unwrap_err().to_string();
         assert!(err.contains("lat_deg") || err.contains("north"), "{err}");
+    }
+
+    #[test]
+    fn file_and_spec_errors_keep_their_source_and_name_where() {
+        let missing = Path::new("/nonexistent/world.toml");
+        let err = World::load(missing).unwrap_err();
+        assert!(matches!(&err, SitlError::Io { op: "read", .. }), "{err:?}");
+        assert!(std::error::Error::source(&err).is_some());
+        assert!(err.to_string().contains("/nonexistent/world.toml"), "{err}");
+        let err = World::from_spec("random:x:3").unwrap_err();
+        assert!(std::error::Error::source(&err).is_some());
+        let msg = err.to_string();
+        assert!(msg.contains("SEED") && msg.contains("\"x\""), "{msg}");
+        assert!(World::from_spec("random:1").is_err());
     }
 
     #[test]

@@ -6,8 +6,9 @@
 use mavlink::dialects::ardupilotmega as apm;
 use nalgebra::Vector3;
 
-use super::{Autopilot, enu};
+use super::Autopilot;
 use crate::vehicle::Refusal;
+use sightline_mavlink::ned_enu::{enu_from_frd_at_yaw, enu_from_ned, yaw_enu_from_ned};
 
 /// Targets farther than this from the origin are refused (m): no mission or guided target of a
 /// multicopter is 1000 km away, and such values only come from a corrupt or hostile sender.
@@ -22,7 +23,7 @@ fn target_yaw(mask: u16, yaw_ned: f32) -> Result<Option<f64>, Refusal> {
     if !y.is_finite() {
         return Err(Refusal::Failed(format!("target yaw {y} not finite")));
     }
-    Ok(Some(std::f64::consts::FRAC_PI_2 - y))
+    Ok(Some(yaw_enu_from_ned(y)))
 }
 
 /// The three values as a vector if each is finite and within `limit`.
@@ -47,20 +48,13 @@ impl Autopilot {
         let yaw = target_yaw(mask, t.yaw)?;
         let st = &self.sim.vehicle.state;
         let (p_nav, yaw_nav) = (st.p_nav, st.yaw_nav);
-        let body = |v: Vector3<f64>| {
-            // FRD body offset → ENU: forward along yaw, right = −left.
-            let (s, c) = yaw_nav.sin_cos();
-            let fwd = v.y; // enu() put NED x in ENU y
-            let right = v.x;
-            Vector3::new(c * fwd + s * right, s * fwd - c * right, v.z)
-        };
+        let body = |v_frd: Vector3<f64>| enu_from_frd_at_yaw(yaw_nav, &v_frd);
         use apm::MavFrame as F;
         if use_pos {
             let d = checked("position", [t.x, t.y, t.z], MAX_TARGET_M)?;
-            let d = enu(d.x, d.y, d.z);
             let target = match t.coordinate_frame {
-                F::MAV_FRAME_LOCAL_NED => d,
-                F::MAV_FRAME_LOCAL_OFFSET_NED => p_nav + d,
+                F::MAV_FRAME_LOCAL_NED => enu_from_ned(&d),
+                F::MAV_FRAME_LOCAL_OFFSET_NED => p_nav + enu_from_ned(&d),
                 F::MAV_FRAME_BODY_OFFSET_NED | F::MAV_FRAME_BODY_NED | F::MAV_FRAME_BODY_FRD => {
                     p_nav + body(d)
                 }
@@ -73,12 +67,11 @@ impl Autopilot {
             self.sim.vehicle.guided_position(target, yaw)
         } else if use_vel {
             let d = checked("velocity", [t.vx, t.vy, t.vz], MAX_TARGET_M)?;
-            let d = enu(d.x, d.y, d.z);
             let v = match t.coordinate_frame {
                 F::MAV_FRAME_BODY_OFFSET_NED | F::MAV_FRAME_BODY_NED | F::MAV_FRAME_BODY_FRD => {
                     body(d)
                 }
-                _ => d,
+                _ => enu_from_ned(&d),
             };
             self.sim.vehicle.guided_velocity(v, yaw, now)
         } else {
@@ -111,8 +104,7 @@ impl Autopilot {
                 .guided_position(Vector3::new(xy.x, xy.y, z), yaw)
         } else if mask & 0b111_000 == 0 {
             let v = checked("velocity", [t.vx, t.vy, t.vz], MAX_TARGET_M)?;
-            let v = enu(v.x, v.y, v.z);
-            self.sim.vehicle.guided_velocity(v, yaw, now)
+            self.sim.vehicle.guided_velocity(enu_from_ned(&v), yaw, now)
         } else {
             Err(Refusal::Failed(format!(
                 "type_mask {mask:#x}: neither position nor velocity"

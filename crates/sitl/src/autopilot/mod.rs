@@ -116,21 +116,6 @@ impl Default for AutopilotOptions {
     }
 }
 
-/// Converts an ENU vector to NED.
-fn ned(v: &Vector3<f64>) -> [f32; 3] {
-    [v.y as f32, v.x as f32, -v.z as f32]
-}
-
-/// NED vector → ENU.
-fn enu(n: f64, e: f64, d: f64) -> Vector3<f64> {
-    Vector3::new(e, n, -d)
-}
-
-/// ENU yaw (0 = east, CCW) → NED yaw (0 = north, CW), wrapped to (−π, π].
-fn yaw_ned(yaw_enu: f64) -> f64 {
-    sightline_core::estimation::geometry::wrap_angle(std::f64::consts::FRAC_PI_2 - yaw_enu)
-}
-
 /// Degrees ×1e7, saturating.
 fn deg_e7(d: f64) -> i32 {
     (d * 1e7).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32

@@ -4,12 +4,16 @@
 
 use mavlink::MessageData;
 use mavlink::dialects::ardupilotmega as apm;
-use nalgebra::{Matrix6, Rotation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Matrix6, UnitQuaternion, Vector3, Vector6};
 
-use super::{Autopilot, custom_mode, deg_e7, ned, yaw_ned};
+use super::{Autopilot, custom_mode, deg_e7};
 use crate::vehicle::FlightMode;
 use sightline_mavlink::adapter::{OdometryQuality, OdometrySample, odometry_to_mavlink};
 use sightline_mavlink::dialect::DialectMessage;
+use sightline_mavlink::ned_enu::{
+    ned_from_enu, r_enu_flu_from_frd_euler, yaw_enu_rad_to_heading_deg, yaw_ned_from_enu,
+    yaw_rate_ned_from_enu,
+};
 
 /// ArduCopter firmware version reported in AUTOPILOT_VERSION: 4.5.7 official.
 const FLIGHT_SW_VERSION: u32 = (4 << 24) | (5 << 16) | (7 << 8) | 255;
@@ -121,7 +125,7 @@ impl Autopilot {
                 ..Default::default()
             }),
             apm::ATTITUDE_DATA::ID => {
-                let y = yaw_ned(nav.yaw_rad);
+                let y = yaw_ned_from_enu(nav.yaw_rad);
                 apm::MavMessage::ATTITUDE(apm::ATTITUDE_DATA {
                     time_boot_ms: t_ms,
                     roll: nav.roll_rad as f32,
@@ -129,12 +133,12 @@ impl Autopilot {
                     yaw: y as f32,
                     rollspeed: 0.0,
                     pitchspeed: 0.0,
-                    yawspeed: -nav.yaw_rate_rad_s as f32,
+                    yawspeed: yaw_rate_ned_from_enu(nav.yaw_rate_rad_s) as f32,
                 })
             }
             apm::LOCAL_POSITION_NED_DATA::ID => {
-                let p = ned(&nav.p_nav);
-                let vel = ned(&nav.v_nav);
+                let p = ned_from_enu(&nav.p_nav).cast::<f32>();
+                let vel = ned_from_enu(&nav.v_nav).cast::<f32>();
                 apm::MavMessage::LOCAL_POSITION_NED(apm::LOCAL_POSITION_NED_DATA {
                     time_boot_ms: t_ms,
                     x: p[0],
@@ -147,11 +151,9 @@ impl Autopilot {
             }
             apm::GLOBAL_POSITION_INT_DATA::ID if self.origin_known => {
                 let (lat, lon, alt) = self.origin.to_geodetic(&nav.p_nav);
-                let vel = ned(&nav.v_nav);
+                let vel = ned_from_enu(&nav.v_nav).cast::<f32>();
                 let rel = nav.p_nav.z - self.home_world().z;
-                let hdg = (yaw_ned(nav.yaw_rad).to_degrees().rem_euclid(360.0) * 100.0).round()
-                    as u16
-                    % 36000;
+                let hdg = (yaw_enu_rad_to_heading_deg(nav.yaw_rad) * 100.0).round() as u16 % 36000;
                 apm::MavMessage::GLOBAL_POSITION_INT(apm::GLOBAL_POSITION_INT_DATA {
                     time_boot_ms: t_ms,
                     lat: deg_e7(lat),
@@ -200,17 +202,16 @@ impl Autopilot {
                     groundspeed: nav.v_nav.xy().norm() as f32,
                     alt: alt as f32,
                     climb: nav.v_nav.z as f32,
-                    heading: yaw_ned(nav.yaw_rad).to_degrees().rem_euclid(360.0).round() as i16
-                        % 360,
+                    heading: yaw_enu_rad_to_heading_deg(nav.yaw_rad).round() as i16 % 360,
                     throttle: if v.armed() && !v.landed() { 50 } else { 0 },
                 })
             }
             apm::SIM_STATE_DATA::ID => {
                 let tr = self.sim.truth();
                 let (lat, lon, alt) = self.origin.to_geodetic(&tr.p_world);
-                let yaw = yaw_ned(tr.yaw_rad);
+                let yaw = yaw_ned_from_enu(tr.yaw_rad);
                 let q = UnitQuaternion::from_euler_angles(tr.roll_rad, tr.pitch_rad, yaw);
-                let vel = ned(&tr.v_world);
+                let vel = ned_from_enu(&tr.v_world).cast::<f32>();
                 apm::MavMessage::SIM_STATE(apm::SIM_STATE_DATA {
                     q1: q.w as f32,
                     q2: q.i as f32,
@@ -240,7 +241,7 @@ impl Autopilot {
             apm::HOME_POSITION_DATA::ID if self.origin_known => {
                 let h = self.home_world();
                 let (lat, lon, alt) = self.origin.to_geodetic(&h);
-                let p = ned(&h);
+                let p = ned_from_enu(&h).cast::<f32>();
                 apm::MavMessage::HOME_POSITION(apm::HOME_POSITION_DATA {
                     latitude: deg_e7(lat),
                     longitude: deg_e7(lon),
@@ -322,8 +323,7 @@ impl Autopilot {
         let yaw = nav.yaw_rad + dyaw;
         let p = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), dyaw) * nav.p_nav + dp;
         let v = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), dyaw) * nav.v_nav;
-        // FLU body → ENU world: roll as FRD roll, FLU pitch = −FRD pitch.
-        let r = Rotation3::from_euler_angles(nav.roll_rad, -nav.pitch_rad, yaw);
+        let r = r_enu_flu_from_frd_euler(nav.roll_rad, nav.pitch_rad, yaw);
         let cov = Matrix6::from_diagonal(&Vector6::new(
             nav.var_xy_m2.max(1e-6),
             nav.var_xy_m2.max(1e-6),
