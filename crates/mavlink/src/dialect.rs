@@ -28,7 +28,7 @@ pub mod sightline {
 pub use sightline::{LANDMARK_OBSERVATION_DATA, LandmarkObservationFrame};
 
 /// Message id of `LANDMARK_OBSERVATION` (chosen outside every allocated range; see `crates/mavlink/definitions/sightline.xml`).
-pub const LANDMARK_OBSERVATION_ID: u32 = 43210;
+pub const LANDMARK_OBSERVATION_ID: u32 = <LANDMARK_OBSERVATION_DATA as mavlink::MessageData>::ID;
 
 /// Any message of sightline's dialect: a standard (ardupilotmega) one or one of our own.
 #[derive(Clone, PartialEq, Debug)]
@@ -195,16 +195,27 @@ impl Message for DialectMessage {
 mod tests {
     use super::*;
 
+    use mavlink::MessageData;
+
+    /// The one place the number appears: the id written down in sightline.xml and the docs.
+    const DOCUMENTED_ID: u32 = 43210;
+    /// The id after ours, which no dialect defines.
+    const UNKNOWN_ID: u32 = LANDMARK_OBSERVATION_ID + 1;
+
     #[test]
     fn landmark_observation_id_is_ours_and_unused_by_ardupilotmega() {
+        assert_eq!(LANDMARK_OBSERVATION_ID, DOCUMENTED_ID);
         assert_eq!(sightline::MavMessage::all_ids(), &[LANDMARK_OBSERVATION_ID]);
         assert!(apm::MavMessage::default_message_from_id(LANDMARK_OBSERVATION_ID).is_none());
         assert_eq!(
             message_origin(LANDMARK_OBSERVATION_ID),
             Some(MessageOrigin::Sightline)
         );
-        assert_eq!(message_origin(0), Some(MessageOrigin::Standard));
-        assert_eq!(message_origin(43211), None);
+        assert_eq!(
+            message_origin(HEARTBEAT_DATA::ID),
+            Some(MessageOrigin::Standard)
+        );
+        assert_eq!(message_origin(UNKNOWN_ID), None);
         // No id is defined twice.
         for id in sightline::MavMessage::all_ids() {
             assert!(apm::MavMessage::all_ids().binary_search(id).is_err());
@@ -214,13 +225,13 @@ mod tests {
     #[test]
     fn crc_extra_comes_from_the_generated_code() {
         // HEARTBEAT's CRC_EXTRA is 50 and ODOMETRY's 91 in every MAVLink implementation.
-        assert_eq!(crc_extra(0), Some(50));
-        assert_eq!(crc_extra(331), Some(91));
+        assert_eq!(crc_extra(HEARTBEAT_DATA::ID), Some(50));
+        assert_eq!(crc_extra(ODOMETRY_DATA::ID), Some(91));
         assert_eq!(
             crc_extra(LANDMARK_OBSERVATION_ID),
             Some(<LANDMARK_OBSERVATION_DATA as mavlink::MessageData>::EXTRA_CRC)
         );
-        assert_eq!(crc_extra(43211), None);
+        assert_eq!(crc_extra(UNKNOWN_ID), None);
     }
 
     #[test]
@@ -259,8 +270,8 @@ mod tests {
             Some(LANDMARK_OBSERVATION_ID)
         );
         assert!(matches!(
-            DialectMessage::parse(MavlinkVersion::V2, 43211, &[0; 8]),
-            Err(ParserError::UnknownMessage { id: 43211 })
+            DialectMessage::parse(MavlinkVersion::V2, UNKNOWN_ID, &[0; 8]),
+            Err(ParserError::UnknownMessage { id: UNKNOWN_ID })
         ));
     }
 }

@@ -6,7 +6,7 @@
 //! reported with a [`SkipReason`] and counted in [`DecodeStats`].
 
 use super::dialect::{self, DialectMessage};
-use mavlink::{MavlinkVersion, Message};
+use mavlink::{MavlinkVersion, Message, MessageData};
 
 /// Start byte of a MAVLink 1 frame.
 pub const STX_V1: u8 = 0xFE;
@@ -97,15 +97,6 @@ pub struct RawMissionItem {
     pub mission_type: u8,
 }
 
-/// Message id of MISSION_ITEM.
-const MISSION_ITEM_ID: u32 = 39;
-/// Message id of MISSION_ITEM_INT.
-const MISSION_ITEM_INT_ID: u32 = 73;
-/// Message id of COMMAND_INT.
-const COMMAND_INT_ID: u32 = 75;
-/// Message id of COMMAND_LONG.
-const COMMAND_LONG_ID: u32 = 76;
-
 impl Frame {
     /// System and component id of the sender.
     pub fn sender(&self) -> (u8, u8) {
@@ -115,8 +106,10 @@ impl Frame {
     /// The fields of a MISSION_ITEM / MISSION_ITEM_INT frame, decoded or not. Both hold seq at
     /// payload offset 28, then command, target system and component, frame, and (after current
     /// and autocontinue) mission_type at 37.
+    #[allow(deprecated)] // MISSION_ITEM is deprecated in the XML; ArduPilot's clients still send it
     pub fn raw_mission_item(&self) -> Option<RawMissionItem> {
-        if !matches!(self.header.msg_id, MISSION_ITEM_ID | MISSION_ITEM_INT_ID) {
+        let id = self.header.msg_id;
+        if id != dialect::MISSION_ITEM_DATA::ID && id != dialect::MISSION_ITEM_INT_DATA::ID {
             return None;
         }
         let byte = |i: usize| self.payload.get(i).copied().unwrap_or(0);
@@ -133,7 +126,8 @@ impl Frame {
     /// The command id and target of a COMMAND_LONG / COMMAND_INT frame, decoded or not.
     /// Both put `command` at payload offset 28 and the target right after it.
     pub fn raw_command(&self) -> Option<RawCommand> {
-        if !matches!(self.header.msg_id, COMMAND_INT_ID | COMMAND_LONG_ID) {
+        let id = self.header.msg_id;
+        if id != dialect::COMMAND_INT_DATA::ID && id != dialect::COMMAND_LONG_DATA::ID {
             return None;
         }
         // MAVLink 2 trims trailing zeros: missing bytes are zero.
@@ -1071,9 +1065,10 @@ mod tests {
         let mut corrupted = a.clone();
         corrupted[12] ^= 0x40;
         let mut unknown = encode_frame(MavlinkVersion::V2, 2, 1, 1, &heartbeat(1)).unwrap();
-        unknown[7] = 0x33; // id 0x000033 = 51, not defined ...
-        unknown[8] = 0xA8;
-        unknown[9] = 0x00; // ... 0x00A833 = 43059 is not defined either.
+        // The id after ours, which no dialect we speak defines: dropped as unknown.
+        let id = (LANDMARK_OBSERVATION_DATA::ID + 1).to_le_bytes();
+        assert!(dialect::message_origin(u32::from_le_bytes(id)).is_none());
+        unknown[7..10].copy_from_slice(&id[..3]);
         let mut bad_flags = b.clone();
         bad_flags[2] = 0x02;
         let cases: Vec<(Vec<u8>, SkipReason)> = vec![
@@ -1237,7 +1232,7 @@ mod tests {
         assert_eq!(
             f.raw_command(),
             Some(RawCommand {
-                command: 22,
+                command: MavCmd::MAV_CMD_NAV_TAKEOFF as u16,
                 target_system: 1,
                 target_component: 0
             })
@@ -1261,7 +1256,10 @@ mod tests {
         let payload_len = bytes[1] as usize;
         bytes[10 + 28] = 0x39; // 0x7A39 = 31289, unknown
         bytes[10 + 29] = 0x7A;
-        let crc = crc_x25(&bytes[1..10 + payload_len], crc_extra(76).unwrap());
+        let crc = crc_x25(
+            &bytes[1..10 + payload_len],
+            crc_extra(COMMAND_LONG_DATA::ID).unwrap(),
+        );
         bytes[10 + payload_len..10 + payload_len + 2].copy_from_slice(&crc.to_le_bytes());
         let mut dec = FrameDecoder::new();
         let events = dec.decode_datagram(&bytes);

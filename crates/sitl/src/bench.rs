@@ -37,22 +37,23 @@ pub fn thesis_route(world: &World) -> Vec<Vector3<f64>> {
 
 /// A mission (item 0 home, take-off, the waypoints, land) in GLOBAL_RELATIVE_ALT_INT items.
 pub fn mission_items(world: &World, route: &[Vector3<f64>]) -> Vec<MissionItemRaw> {
+    use sightline_mavlink::dialect::{MavCmd as C, MavFrame as F};
     let home = world.home_world();
     let alt = |p: &Vector3<f64>| (p.z - home.z) as f32;
     let e7 = |d: f64| (d * 1e7).round() as i32;
     let (hlat, hlon, halt) = world.origin.to_geodetic(&home);
     let mut items = vec![
         MissionItemRaw {
-            frame: 0,
-            command: 16,
+            frame: F::MAV_FRAME_GLOBAL as u8,
+            command: C::MAV_CMD_NAV_WAYPOINT as u16,
             params: [0.0; 4],
             x: e7(hlat),
             y: e7(hlon),
             z: halt as f32,
         },
         MissionItemRaw {
-            frame: 3,
-            command: 22,
+            frame: F::MAV_FRAME_GLOBAL_RELATIVE_ALT as u8,
+            command: C::MAV_CMD_NAV_TAKEOFF as u16,
             params: [0.0; 4],
             x: 0,
             y: 0,
@@ -62,8 +63,8 @@ pub fn mission_items(world: &World, route: &[Vector3<f64>]) -> Vec<MissionItemRa
     for p in route {
         let (lat, lon, _) = world.origin.to_geodetic(p);
         items.push(MissionItemRaw {
-            frame: 3,
-            command: 16,
+            frame: F::MAV_FRAME_GLOBAL_RELATIVE_ALT as u8,
+            command: C::MAV_CMD_NAV_WAYPOINT as u16,
             params: [0.0; 4],
             x: e7(lat),
             y: e7(lon),
@@ -71,8 +72,8 @@ pub fn mission_items(world: &World, route: &[Vector3<f64>]) -> Vec<MissionItemRa
         });
     }
     items.push(MissionItemRaw {
-        frame: 3,
-        command: 21,
+        frame: F::MAV_FRAME_GLOBAL_RELATIVE_ALT as u8,
+        command: C::MAV_CMD_NAV_LAND as u16,
         params: [0.0; 4],
         x: 0,
         y: 0,

@@ -167,7 +167,10 @@ pub fn raw_command_ack(
     bytes[11] = c[1];
     bytes[12] = result;
     let n = bytes.len();
-    let crc = crc_x25(&bytes[1..n - 2], dialect::crc_extra(77)?);
+    let crc = crc_x25(
+        &bytes[1..n - 2],
+        dialect::crc_extra(<dialect::COMMAND_ACK_DATA as mavlink::MessageData>::ID)?,
+    );
     bytes[n - 2..].copy_from_slice(&crc.to_le_bytes());
     Some(bytes)
 }

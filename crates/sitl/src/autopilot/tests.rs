@@ -227,7 +227,7 @@ fn an_item_with_a_command_the_dialect_does_not_know_is_refused_at_once() {
     let n = bytes.len();
     let crc = sightline_mavlink::frame::crc_x25(
         &bytes[1..n - 2],
-        sightline_mavlink::dialect::crc_extra(73).unwrap(),
+        sightline_mavlink::dialect::crc_extra(apm::MISSION_ITEM_INT_DATA::ID).unwrap(),
     );
     bytes[n - 2..].copy_from_slice(&crc.to_le_bytes());
     let out = b.send_bytes(COMPANION, &bytes);
@@ -247,29 +247,37 @@ fn a_tiny_heartbeat_interval_is_clamped_and_a_huge_one_does_not_overflow() {
     let out = b.command(
         GCS,
         apm::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-        [0.0, 0.5, 0., 0., 0., 0., 0.],
+        [apm::HEARTBEAT_DATA::ID as f32, 0.5, 0., 0., 0., 0., 0.],
     );
     assert_eq!(
         ack(&out, apm::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL),
         Some(apm::MavResult::MAV_RESULT_ACCEPTED)
     );
     let (out, _) = b.ap.advance_to(2_000_000);
-    let n = count_id(&out, Dest::Peer(GCS), 0);
+    let n = count_id(&out, Dest::Peer(GCS), apm::HEARTBEAT_DATA::ID);
     assert!((45..=51).contains(&n), "{n} heartbeats in a second");
     // The companion's rate is its own.
-    assert!(count_id(&out, Dest::Peer(COMPANION), 0) <= 1);
+    assert!(count_id(&out, Dest::Peer(COMPANION), apm::HEARTBEAT_DATA::ID) <= 1);
     for huge in [1e30f32, f32::MAX, 3e9] {
         b.command(
             GCS,
             apm::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [33.0, huge, 0., 0., 0., 0., 0.],
+            [
+                apm::GLOBAL_POSITION_INT_DATA::ID as f32,
+                huge,
+                0.,
+                0.,
+                0.,
+                0.,
+                0.,
+            ],
         );
     }
     for bad in [f32::NAN, f32::INFINITY] {
         let out = b.command(
             GCS,
             apm::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-            [0.0, bad, 0., 0., 0., 0., 0.],
+            [apm::HEARTBEAT_DATA::ID as f32, bad, 0., 0., 0., 0., 0.],
         );
         assert_eq!(
             ack(&out, apm::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL),
@@ -279,7 +287,15 @@ fn a_tiny_heartbeat_interval_is_clamped_and_a_huge_one_does_not_overflow() {
     let out = b.command(
         GCS,
         apm::MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL,
-        [33.0, 0., 0., 0., 0., 0., 0.],
+        [
+            apm::GLOBAL_POSITION_INT_DATA::ID as f32,
+            0.,
+            0.,
+            0.,
+            0.,
+            0.,
+            0.,
+        ],
     );
     let interval = msgs(&out).into_iter().find_map(|(_, m)| match m {
         MavMessage::MESSAGE_INTERVAL(i) => Some(i.interval_us),
@@ -287,7 +303,10 @@ fn a_tiny_heartbeat_interval_is_clamped_and_a_huge_one_does_not_overflow() {
     });
     assert_eq!(interval, Some(i32::MAX));
     let (out, _) = b.ap.advance_to(60_000_000);
-    assert!(count_id(&out, Dest::Peer(GCS), 0) > 2000, "still streaming");
+    assert!(
+        count_id(&out, Dest::Peer(GCS), apm::HEARTBEAT_DATA::ID) > 2000,
+        "still streaming"
+    );
     assert!(b.state_is_finite());
 }
 
@@ -295,8 +314,14 @@ fn a_tiny_heartbeat_interval_is_clamped_and_a_huge_one_does_not_overflow() {
 fn no_origin_means_no_global_position_and_no_auto() {
     let mut b = Bench::new();
     let (out, _) = b.ap.advance_to(2_000_000);
-    assert_eq!(count_id(&out, Dest::All, 33), 0);
-    assert!(count_id(&out, Dest::All, 32) > 0, "local position is there");
+    assert_eq!(
+        count_id(&out, Dest::All, apm::GLOBAL_POSITION_INT_DATA::ID),
+        0
+    );
+    assert!(
+        count_id(&out, Dest::All, apm::LOCAL_POSITION_NED_DATA::ID) > 0,
+        "local position is there"
+    );
     let out = b.command(
         GCS,
         apm::MavCmd::MAV_CMD_DO_SET_MODE,
@@ -315,7 +340,7 @@ fn no_origin_means_no_global_position_and_no_auto() {
     b.origin();
     assert!(b.ap.origin_known());
     let (out, _) = b.ap.advance_to(4_000_000);
-    assert!(count_id(&out, Dest::Peer(GCS), 33) > 0);
+    assert!(count_id(&out, Dest::Peer(GCS), apm::GLOBAL_POSITION_INT_DATA::ID) > 0);
 }
 
 #[test]
