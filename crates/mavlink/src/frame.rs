@@ -64,7 +64,72 @@ pub struct Frame {
     /// The signature of a signed MAVLink 2 frame (not verified here).
     pub signature: Option<[u8; SIGNATURE_LEN]>,
     /// The decoded message, or why the payload could not be decoded.
-    pub message: Result<DialectMessage, String>,
+    pub message: Result<DialectMessage, PayloadError>,
+}
+
+/// Why a frame whose checksum matched did not decode: the parser's error, kept as data (the
+/// parser's own type is neither `Clone` nor comparable, which frames are).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum PayloadError {
+    /// A field holds a value its enum does not define (e.g. a MAV_CMD the dialect lacks).
+    #[error("message id {msg_id}: {enum_type} has no value {value}")]
+    InvalidEnum {
+        /// The message id.
+        msg_id: u32,
+        /// The enum's name.
+        enum_type: &'static str,
+        /// The value received.
+        value: u64,
+    },
+    /// The dialect does not define the message.
+    #[error("message id {msg_id} is not in the dialect")]
+    UnknownMessage {
+        /// The message id.
+        msg_id: u32,
+    },
+    /// The payload is longer than the message's definition.
+    #[error("message id {msg_id}: payload of {actual} bytes exceeds the definition's {maximum}")]
+    PayloadTooLong {
+        /// The message id.
+        msg_id: u32,
+        /// Bytes the definition holds.
+        maximum: usize,
+        /// Bytes received.
+        actual: usize,
+    },
+    /// The parser's byte reader failed.
+    #[error("message id {msg_id}: {reason}")]
+    Bytes {
+        /// The message id.
+        msg_id: u32,
+        /// The reader's message.
+        reason: String,
+    },
+}
+
+impl PayloadError {
+    fn from_parser(msg_id: u32, e: mavlink::error::ParserError) -> Self {
+        use mavlink::error::ParserError as P;
+        match e {
+            P::InvalidEnum { enum_type, value } => Self::InvalidEnum {
+                msg_id,
+                enum_type,
+                value,
+            },
+            P::UnknownMessage { .. } => Self::UnknownMessage { msg_id },
+            P::InvalidPayloadSize {
+                maximum, actual, ..
+            } => Self::PayloadTooLong {
+                msg_id,
+                maximum,
+                actual,
+            },
+            P::BytesError(b) => Self::Bytes {
+                msg_id,
+                reason: b.to_string(),
+            },
+        }
+    }
 }
 
 /// The command fields of a COMMAND_LONG or COMMAND_INT read straight from the payload, so a
@@ -502,8 +567,8 @@ impl FrameDecoder {
             compat_flags: 0,
         };
         let payload = b[6..6 + payload_len].to_vec();
-        let message =
-            DialectMessage::parse(MavlinkVersion::V1, msg_id, &payload).map_err(|e| e.to_string());
+        let message = DialectMessage::parse(MavlinkVersion::V1, msg_id, &payload)
+            .map_err(|e| PayloadError::from_parser(msg_id, e));
         Candidate::Valid {
             frame: Box::new(Frame {
                 header,
@@ -565,8 +630,8 @@ impl FrameDecoder {
             s.copy_from_slice(&b[crc_at + 2..crc_at + 2 + SIGNATURE_LEN]);
             s
         });
-        let message =
-            DialectMessage::parse(MavlinkVersion::V2, msg_id, &payload).map_err(|e| e.to_string());
+        let message = DialectMessage::parse(MavlinkVersion::V2, msg_id, &payload)
+            .map_err(|e| PayloadError::from_parser(msg_id, e));
         Candidate::Valid {
             frame: Box::new(Frame {
                 header,
@@ -1264,7 +1329,15 @@ mod tests {
         let mut dec = FrameDecoder::new();
         let events = dec.decode_datagram(&bytes);
         let f = frames_of(&events)[0];
-        assert!(f.message.is_err());
+        assert!(
+            matches!(
+                &f.message,
+                Err(PayloadError::InvalidEnum { msg_id, value: 31289, .. })
+                    if *msg_id == COMMAND_LONG_DATA::ID
+            ),
+            "{:?}",
+            f.message
+        );
         assert_eq!(u16::from_le_bytes([f.payload[28], f.payload[29]]), 31289);
         assert_eq!(
             f.raw_command(),

@@ -41,10 +41,14 @@
 //!   unknown ids skipped with a counted [`frame::SkipReason`]) and [`frame::FrameEncoder`]
 //!   (sequence numbers, sysid/compid). [`frame::Frame::raw_command`] reads a COMMAND_LONG/INT's
 //!   command id even when the payload does not decode, so unknown commands can be NACKed.
+//! - [`endpoint`]: the one grammar of `--connect`, `--out`, `--gcs` (`udpin:`, `udpout:`,
+//!   `tcpin:`, `tcp:`, `serial:DEVICE:BAUD`), [`endpoint::Endpoint`].
 //! - [`transport`]: [`transport::UdpLink`] (one socket, a peer table, `udpin:`/`udpout:`,
 //!   per-peer sequence numbers, non-blocking sends) and [`transport::memory_pair`].
 //! - [`mission`]: the mission protocol as pure state machines, [`mission::MissionServer`]
-//!   (vehicle) and [`mission::MissionUploader`] (ground/companion).
+//!   (vehicle), [`mission::MissionUploader`] and [`mission::MissionDownloader`]
+//!   (ground/companion), all timing out and retrying through one [`mission::Transfer`].
+//! - [`ned_enu`]: every NED↔ENU and FRD↔FLU conversion, used by the adapter and the SITL.
 //! - [`adapter`]: [`adapter::OdometrySample`], [`adapter::Detection`], [`adapter::Waypoint`] and
 //!   [`adapter::GeodeticOrigin`] in SI units and ENU/FLU, converted from/to MAVLink.
 //!
@@ -79,6 +83,9 @@ pub enum MavError {
     /// Framing.
     #[error(transparent)]
     Frame(#[from] frame::FrameError),
+    /// An endpoint text.
+    #[error(transparent)]
+    Endpoint(#[from] endpoint::EndpointError),
     /// A link.
     #[error(transparent)]
     Transport(#[from] transport::TransportError),

@@ -118,7 +118,9 @@ impl Default for AutopilotOptions {
 
 /// Degrees ×1e7, saturating.
 fn deg_e7(d: f64) -> i32 {
-    (d * 1e7).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32
+    (d * 1e7)
+        .round()
+        .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
 }
 
 /// ArduCopter's custom_mode number of a mode.
