@@ -10,7 +10,7 @@
 
 use mavlink::{MavlinkVersion, Message};
 use sightline::mav::dialect::DialectMessage;
-use sightline::mav::frame::{Frame, FrameHeader};
+use sightline::mav::frame::{Frame, FrameHeader, PayloadError};
 
 /// Reads the input byte by byte; past the end everything is zero.
 pub struct Reader<'a> {
@@ -86,8 +86,9 @@ pub fn dt_us(dt: u8) -> u64 {
 }
 
 /// The payload parsed as message `msg_id`, as a receiver parses a frame's payload.
-pub fn parse(msg_id: u32, payload: &[u8]) -> Result<DialectMessage, String> {
-    DialectMessage::parse(MavlinkVersion::V2, msg_id, payload).map_err(|e| e.to_string())
+pub fn parse(msg_id: u32, payload: &[u8]) -> Result<DialectMessage, PayloadError> {
+    DialectMessage::parse(MavlinkVersion::V2, msg_id, payload)
+        .map_err(|e| PayloadError::from_parser(msg_id, e))
 }
 
 /// A frame as a receiver would build it from these header fields and payload (decoded or not).

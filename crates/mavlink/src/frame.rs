@@ -108,7 +108,8 @@ pub enum PayloadError {
 }
 
 impl PayloadError {
-    fn from_parser(msg_id: u32, e: mavlink::error::ParserError) -> Self {
+    /// The parser's error for message `msg_id`, as data.
+    pub fn from_parser(msg_id: u32, e: mavlink::error::ParserError) -> Self {
         use mavlink::error::ParserError as P;
         match e {
             P::InvalidEnum { enum_type, value } => Self::InvalidEnum {
