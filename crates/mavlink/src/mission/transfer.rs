@@ -21,10 +21,6 @@
 //!   exchange's timeout (ArduPilot gives up after 8 s, PX4 after 5 s).
 //! - **A duplicate of an answer already taken** (an item held again, a second COUNT) is dropped
 //!   by the caller without calling in here: it neither spends, refills nor moves the deadline.
-//!
-//! Before the split the uploader refilled the budget on every request, repeated or not, and the
-//! downloader refilled it on every request it sent, including re-asks for an item it could not
-//! read, which let a vehicle that always sends a bad item hold a download forever.
 
 use super::{MissionError, Sender};
 use crate::dialect::{DialectMessage, MavMissionResult};
