@@ -6,7 +6,7 @@
 //! reported with a [`SkipReason`] and counted in [`DecodeStats`].
 
 use super::dialect::{self, DialectMessage};
-use mavlink::{MavlinkVersion, Message};
+use mavlink::{MavlinkVersion, Message, MessageData};
 
 /// Start byte of a MAVLink 1 frame.
 pub const STX_V1: u8 = 0xFE;
@@ -64,7 +64,73 @@ pub struct Frame {
     /// The signature of a signed MAVLink 2 frame (not verified here).
     pub signature: Option<[u8; SIGNATURE_LEN]>,
     /// The decoded message, or why the payload could not be decoded.
-    pub message: Result<DialectMessage, String>,
+    pub message: Result<DialectMessage, PayloadError>,
+}
+
+/// Why a frame whose checksum matched did not decode: the parser's error, kept as data (the
+/// parser's own type is neither `Clone` nor comparable, which frames are).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum PayloadError {
+    /// A field holds a value its enum does not define (e.g. a MAV_CMD the dialect lacks).
+    #[error("message id {msg_id}: {enum_type} has no value {value}")]
+    InvalidEnum {
+        /// The message id.
+        msg_id: u32,
+        /// The enum's name.
+        enum_type: &'static str,
+        /// The value received.
+        value: u64,
+    },
+    /// The dialect does not define the message.
+    #[error("message id {msg_id} is not in the dialect")]
+    UnknownMessage {
+        /// The message id.
+        msg_id: u32,
+    },
+    /// The payload is longer than the message's definition.
+    #[error("message id {msg_id}: payload of {actual} bytes exceeds the definition's {maximum}")]
+    PayloadTooLong {
+        /// The message id.
+        msg_id: u32,
+        /// Bytes the definition holds.
+        maximum: usize,
+        /// Bytes received.
+        actual: usize,
+    },
+    /// The parser's byte reader failed.
+    #[error("message id {msg_id}: {reason}")]
+    Bytes {
+        /// The message id.
+        msg_id: u32,
+        /// The reader's message.
+        reason: String,
+    },
+}
+
+impl PayloadError {
+    /// The parser's error for message `msg_id`, as data.
+    pub fn from_parser(msg_id: u32, e: mavlink::error::ParserError) -> Self {
+        use mavlink::error::ParserError as P;
+        match e {
+            P::InvalidEnum { enum_type, value } => Self::InvalidEnum {
+                msg_id,
+                enum_type,
+                value,
+            },
+            P::UnknownMessage { .. } => Self::UnknownMessage { msg_id },
+            P::InvalidPayloadSize {
+                maximum, actual, ..
+            } => Self::PayloadTooLong {
+                msg_id,
+                maximum,
+                actual,
+            },
+            P::BytesError(b) => Self::Bytes {
+                msg_id,
+                reason: b.to_string(),
+            },
+        }
+    }
 }
 
 /// The command fields of a COMMAND_LONG or COMMAND_INT read straight from the payload, so a
@@ -97,15 +163,6 @@ pub struct RawMissionItem {
     pub mission_type: u8,
 }
 
-/// Message id of MISSION_ITEM.
-const MISSION_ITEM_ID: u32 = 39;
-/// Message id of MISSION_ITEM_INT.
-const MISSION_ITEM_INT_ID: u32 = 73;
-/// Message id of COMMAND_INT.
-const COMMAND_INT_ID: u32 = 75;
-/// Message id of COMMAND_LONG.
-const COMMAND_LONG_ID: u32 = 76;
-
 impl Frame {
     /// System and component id of the sender.
     pub fn sender(&self) -> (u8, u8) {
@@ -115,8 +172,10 @@ impl Frame {
     /// The fields of a MISSION_ITEM / MISSION_ITEM_INT frame, decoded or not. Both hold seq at
     /// payload offset 28, then command, target system and component, frame, and (after current
     /// and autocontinue) mission_type at 37.
+    #[allow(deprecated)] // MISSION_ITEM is deprecated in the XML; ArduPilot's clients still send it
     pub fn raw_mission_item(&self) -> Option<RawMissionItem> {
-        if !matches!(self.header.msg_id, MISSION_ITEM_ID | MISSION_ITEM_INT_ID) {
+        let id = self.header.msg_id;
+        if id != dialect::MISSION_ITEM_DATA::ID && id != dialect::MISSION_ITEM_INT_DATA::ID {
             return None;
         }
         let byte = |i: usize| self.payload.get(i).copied().unwrap_or(0);
@@ -133,7 +192,8 @@ impl Frame {
     /// The command id and target of a COMMAND_LONG / COMMAND_INT frame, decoded or not.
     /// Both put `command` at payload offset 28 and the target right after it.
     pub fn raw_command(&self) -> Option<RawCommand> {
-        if !matches!(self.header.msg_id, COMMAND_INT_ID | COMMAND_LONG_ID) {
+        let id = self.header.msg_id;
+        if id != dialect::COMMAND_INT_DATA::ID && id != dialect::COMMAND_LONG_DATA::ID {
             return None;
         }
         // MAVLink 2 trims trailing zeros: missing bytes are zero.
@@ -508,8 +568,8 @@ impl FrameDecoder {
             compat_flags: 0,
         };
         let payload = b[6..6 + payload_len].to_vec();
-        let message =
-            DialectMessage::parse(MavlinkVersion::V1, msg_id, &payload).map_err(|e| e.to_string());
+        let message = DialectMessage::parse(MavlinkVersion::V1, msg_id, &payload)
+            .map_err(|e| PayloadError::from_parser(msg_id, e));
         Candidate::Valid {
             frame: Box::new(Frame {
                 header,
@@ -571,8 +631,8 @@ impl FrameDecoder {
             s.copy_from_slice(&b[crc_at + 2..crc_at + 2 + SIGNATURE_LEN]);
             s
         });
-        let message =
-            DialectMessage::parse(MavlinkVersion::V2, msg_id, &payload).map_err(|e| e.to_string());
+        let message = DialectMessage::parse(MavlinkVersion::V2, msg_id, &payload)
+            .map_err(|e| PayloadError::from_parser(msg_id, e));
         Candidate::Valid {
             frame: Box::new(Frame {
                 header,
@@ -1071,9 +1131,10 @@ mod tests {
         let mut corrupted = a.clone();
         corrupted[12] ^= 0x40;
         let mut unknown = encode_frame(MavlinkVersion::V2, 2, 1, 1, &heartbeat(1)).unwrap();
-        unknown[7] = 0x33; // id 0x000033 = 51, not defined ...
-        unknown[8] = 0xA8;
-        unknown[9] = 0x00; // ... 0x00A833 = 43059 is not defined either.
+        // The id after ours, which no dialect we speak defines: dropped as unknown.
+        let id = (LANDMARK_OBSERVATION_DATA::ID + 1).to_le_bytes();
+        assert!(dialect::message_origin(u32::from_le_bytes(id)).is_none());
+        unknown[7..10].copy_from_slice(&id[..3]);
         let mut bad_flags = b.clone();
         bad_flags[2] = 0x02;
         let cases: Vec<(Vec<u8>, SkipReason)> = vec![
@@ -1237,7 +1298,7 @@ mod tests {
         assert_eq!(
             f.raw_command(),
             Some(RawCommand {
-                command: 22,
+                command: MavCmd::MAV_CMD_NAV_TAKEOFF as u16,
                 target_system: 1,
                 target_component: 0
             })
@@ -1261,12 +1322,23 @@ mod tests {
         let payload_len = bytes[1] as usize;
         bytes[10 + 28] = 0x39; // 0x7A39 = 31289, unknown
         bytes[10 + 29] = 0x7A;
-        let crc = crc_x25(&bytes[1..10 + payload_len], crc_extra(76).unwrap());
+        let crc = crc_x25(
+            &bytes[1..10 + payload_len],
+            crc_extra(COMMAND_LONG_DATA::ID).unwrap(),
+        );
         bytes[10 + payload_len..10 + payload_len + 2].copy_from_slice(&crc.to_le_bytes());
         let mut dec = FrameDecoder::new();
         let events = dec.decode_datagram(&bytes);
         let f = frames_of(&events)[0];
-        assert!(f.message.is_err());
+        assert!(
+            matches!(
+                &f.message,
+                Err(PayloadError::InvalidEnum { msg_id, value: 31289, .. })
+                    if *msg_id == COMMAND_LONG_DATA::ID
+            ),
+            "{:?}",
+            f.message
+        );
         assert_eq!(u16::from_le_bytes([f.payload[28], f.payload[29]]), 31289);
         assert_eq!(
             f.raw_command(),

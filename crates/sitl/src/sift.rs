@@ -168,9 +168,10 @@ impl SiftFrontEnd {
     /// Writes every camera frame as PNG into `dir`, with one JSON line per frame in
     /// `dir/frames.jsonl` (rendering every frame, not only those a decision needs).
     pub fn save_frames(&mut self, dir: PathBuf) -> Result<(), SitlError> {
-        std::fs::create_dir_all(&dir).map_err(|e| SitlError::Io {
-            path: dir.display().to_string(),
-            message: e.to_string(),
+        std::fs::create_dir_all(&dir).map_err(|source| SitlError::Io {
+            path: dir.clone(),
+            op: "create",
+            source,
         })?;
         self.save_dir = Some(dir);
         Ok(())

@@ -279,14 +279,19 @@ fn vec3(field_name: &str, v: [f64; 3]) -> Result<Vector3<f64>, SitlError> {
 impl World {
     /// Reads and validates a world file.
     pub fn load(path: &Path) -> Result<World, SitlError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SitlError::Io {
-            path: path.display().to_string(),
-            message: e.to_string(),
+        let text = std::fs::read_to_string(path).map_err(|source| SitlError::Io {
+            path: path.to_path_buf(),
+            op: "read",
+            source,
         })?;
         let mut world = World::from_toml(&text).map_err(|e| match e {
             SitlError::InvalidWorld { field, message } => SitlError::InvalidWorld {
                 field: format!("{}: {field}", path.display()),
                 message,
+            },
+            SitlError::WorldToml { source, .. } => SitlError::WorldToml {
+                file: path.display().to_string(),
+                source,
             },
             other => other,
         })?;
@@ -304,9 +309,9 @@ impl World {
 
     /// Parses and validates a world from TOML text.
     pub fn from_toml(text: &str) -> Result<World, SitlError> {
-        let file: WorldFile = toml::from_str(text).map_err(|e| SitlError::InvalidWorld {
-            field: "toml".into(),
-            message: e.to_string(),
+        let file: WorldFile = toml::from_str(text).map_err(|source| SitlError::WorldToml {
+            file: "(text)".into(),
+            source: Box::new(source),
         })?;
         let o = &file.origin;
         field(
@@ -693,9 +698,18 @@ impl World {
                 field: "--world".into(),
                 message: format!("{spec:?} is not random:SEED:N (e.g. random:7:12)"),
             };
+            let number = |part: &'static str, value: Option<&str>| {
+                let value = value.ok_or_else(bad)?;
+                value.parse::<u64>().map_err(|source| SitlError::WorldSpec {
+                    spec: spec.to_string(),
+                    part,
+                    value: value.to_string(),
+                    source,
+                })
+            };
             let mut parts = rest.split(':');
-            let seed: u64 = parts.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
-            let n: usize = parts.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
+            let seed = number("SEED", parts.next())?;
+            let n = usize::try_from(number("N", parts.next())?).map_err(|_| bad())?;
             if parts.next().is_some() || n > 10_000 {
                 return Err(bad());
             }
@@ -746,10 +760,11 @@ mod tests {
         let text = MINIMAL.replace("[goal]", "[camera]\nreid = \"magic\"\n[goal]");
         let err = World::from_toml(&text).unwrap_err().to_string();
         assert!(err.contains("camera.reid"), "{err}");
-        let err = World::from_toml("[origin]\nlat_deg = 1")
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("toml"), "{err}");
+        // Schema errors keep the TOML error as their source, which names line and key.
+        let err = World::from_toml("[origin]\nlat_deg = 1").unwrap_err();
+        assert!(std::error::Error::source(&err).is_some());
+        let err = err.to_string();
+        assert!(err.contains("line 1") && err.contains("lon_deg"), "{err}");
         // A key we do not know, and a value of the wrong type, each named.
         let text = MINIMAL.replace("[goal]", "[camera]\nrange_metres = 30.0\n[goal]");
         let err = World::from_toml(&text).unwrap_err().to_string();
@@ -804,6 +819,20 @@ mod tests {
             Some(dir.join("face.png").as_path())
         );
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn file_and_spec_errors_keep_their_source_and_name_where() {
+        let missing = Path::new("/nonexistent/world.toml");
+        let err = World::load(missing).unwrap_err();
+        assert!(matches!(&err, SitlError::Io { op: "read", .. }), "{err:?}");
+        assert!(std::error::Error::source(&err).is_some());
+        assert!(err.to_string().contains("/nonexistent/world.toml"), "{err}");
+        let err = World::from_spec("random:x:3").unwrap_err();
+        assert!(std::error::Error::source(&err).is_some());
+        let msg = err.to_string();
+        assert!(msg.contains("SEED") && msg.contains("\"x\""), "{msg}");
+        assert!(World::from_spec("random:1").is_err());
     }
 
     #[test]
