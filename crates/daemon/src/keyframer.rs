@@ -325,7 +325,7 @@ pub(crate) mod tests {
         let mut k = kf();
         let mut kfs = Vec::new();
         for i in 0..=100 {
-            let t = i as f64 / 30.0;
+            let t = f64::from(i) / 30.0;
             kfs.extend(keyframes(k.push(&sample(t, t * 5.0, 0.0, 0.0, 0))));
         }
         // 0 .. 16.7 m: the first sample, then one per 2 m.
@@ -372,7 +372,7 @@ pub(crate) mod tests {
         let mut k = kf();
         let mut kfs = Vec::new();
         for i in 0..30 {
-            let t = i as f64 / 30.0;
+            let t = f64::from(i) / 30.0;
             kfs.extend(keyframes(k.push(&sample(t, t * 5.0, 0.0, 0.0, 0))));
         }
         // The estimate jumps by 40 m at the reset.

@@ -33,7 +33,7 @@ impl ShardInfo {
                 "--shard {index}/{count}: the shard number must be in 0..{count} (0-based)"
             )));
         }
-        let at = |i: u64| ((i as u128 * total as u128) / count as u128) as u64;
+        let at = |i: u64| ((u128::from(i) * u128::from(total)) / u128::from(count)) as u64;
         Ok(ShardInfo {
             index,
             count,

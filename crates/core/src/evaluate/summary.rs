@@ -93,7 +93,7 @@ impl Tally {
     /// Adds one world.
     pub fn add(&mut self, w: &WorldRecord) {
         self.worlds += 1;
-        self.decisive += w.decisive as usize;
+        self.decisive += usize::from(w.decisive);
         let Some(best) = w.candidates.get(w.best) else {
             return;
         };
@@ -103,7 +103,7 @@ impl Tally {
             let regret = chosen.realised - best.realised;
             if chosen.realised <= (1.0 + ACCURACY_TOLERANCE) * best.realised {
                 t.right += 1;
-                t.right_decisive += w.decisive as usize;
+                t.right_decisive += usize::from(w.decisive);
             }
             t.regrets.push(regret);
             if chosen

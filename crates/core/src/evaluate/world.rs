@@ -139,7 +139,7 @@ impl World {
         while landmarks.len() < n && tries < 50 * n {
             tries += 1;
             let xy = match layout {
-                Layout::Line => Vector2::new(line_x0 + line_dx * i as f64, line_y),
+                Layout::Line => Vector2::new(line_x0 + line_dx * f64::from(i), line_y),
                 Layout::Cluster => Vector2::new(
                     cluster.x + rng.random_range(-12.0..12.0),
                     cluster.y + rng.random_range(-8.0..8.0),

@@ -92,7 +92,7 @@ impl GammaOracle for Sampler<'_> {
     fn decide(&mut self, step: usize, landmark: usize, instance: bool, p: f64) -> bool {
         let d = self.draws;
         let i = ((self.sample * d.steps + step.min(d.steps - 1)) * d.landmarks + landmark) * 2
-            + instance as usize;
+            + usize::from(instance);
         d.table[i] < p
     }
 }

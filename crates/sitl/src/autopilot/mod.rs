@@ -133,7 +133,9 @@ fn yaw_ned(yaw_enu: f64) -> f64 {
 
 /// Degrees ×1e7, saturating.
 fn deg_e7(d: f64) -> i32 {
-    (d * 1e7).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32
+    (d * 1e7)
+        .round()
+        .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
 }
 
 /// ArduCopter's custom_mode number of a mode.

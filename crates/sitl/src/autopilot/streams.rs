@@ -364,7 +364,7 @@ mod tests {
     #[test]
     fn a_huge_interval_does_not_overflow_the_clock() {
         let mut s = StreamSet::defaults(0);
-        for v in [1e30, f32::MAX as f64, 5e9] {
+        for v in [1e30, f64::from(f32::MAX), 5e9] {
             let us = s.set_interval(HB, v, u64::MAX - 10).unwrap();
             assert_eq!(us, MAX_INTERVAL_US);
             assert_eq!(s.get(HB).unwrap().next_us, u64::MAX);

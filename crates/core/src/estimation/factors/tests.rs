@@ -506,7 +506,7 @@ fn pose2_factor_jacobians_random_and_near_pi() {
         // A measurement near the truth keeps the error away from the chart's edge at |θ| = π.
         let m = a
             .between(&b)
-            .compose(&Pose2::new(0.1, -0.05, 0.02 * (i as f64 - 50.0) / 50.0));
+            .compose(&Pose2::new(0.1, -0.05, 0.02 * (f64::from(i) - 50.0) / 50.0));
         check_residual_jacobians(
             &BetweenPose2::new(k1, k2, m),
             &pair(k1, a, k2, b),
