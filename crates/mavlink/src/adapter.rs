@@ -818,3 +818,152 @@ pub fn set_gps_global_origin_message(
 #[cfg(test)]
 #[path = "adapter_tests.rs"]
 mod tests;
+
+/// Converts LOCAL_POSITION_NED with the latest ATTITUDE into the [`OdometrySample`] that
+/// ODOMETRY would give for the same vehicle state: the fallback where a flight controller does
+/// not stream ODOMETRY (ArduPilot's habit). The position goes NED → ENU as in
+/// [`odometry_from_mavlink`]; the attitude's NED/FRD Euler angles become the ENU/FLU rotation
+/// `Rz(π/2 − yaw) · Ry(−pitch) · Rx(roll)` (`T_enu_ned · R_ned_frd · T_frd_flu` written out).
+/// Neither message carries a covariance, a reset counter or a quality (unknown, 0, unknown);
+/// the velocities are left zero, as the keyframer does not use them.
+pub fn odometry_from_local_position(
+    lp: &super::dialect::LOCAL_POSITION_NED_DATA,
+    att: &super::dialect::ATTITUDE_DATA,
+) -> Result<OdometrySample, AdapterError> {
+    let p_ned = Vector3::new(
+        finite("LOCAL_POSITION_NED.x", f64::from(lp.x))?,
+        finite("LOCAL_POSITION_NED.y", f64::from(lp.y))?,
+        finite("LOCAL_POSITION_NED.z", f64::from(lp.z))?,
+    );
+    let roll = finite("ATTITUDE.roll", f64::from(att.roll))?;
+    let pitch = finite("ATTITUDE.pitch", f64::from(att.pitch))?;
+    let yaw = finite("ATTITUDE.yaw", f64::from(att.yaw))?;
+    Ok(OdometrySample {
+        time_s: f64::from(lp.time_boot_ms) * 1e-3,
+        p_world_m: t_enu_ned() * p_ned,
+        r_world_body: Rotation3::from_euler_angles(roll, -pitch, FRAC_PI_2 - yaw),
+        v_body_mps: Vector3::zeros(),
+        omega_body_radps: Vector3::zeros(),
+        pose_covariance: None,
+        reset_counter: 0,
+        quality: OdometryQuality::Unknown,
+    })
+}
+
+#[cfg(test)]
+mod local_position_tests {
+    use super::super::dialect::{ATTITUDE_DATA, LOCAL_POSITION_NED_DATA};
+    use super::*;
+
+    /// The same vehicle state as ODOMETRY (LOCAL_NED / BODY_FRD) and as LOCAL_POSITION_NED +
+    /// ATTITUDE.
+    fn both(
+        p_ned: [f32; 3],
+        rpy: [f32; 3],
+        time_ms: u32,
+    ) -> (ODOMETRY_DATA, LOCAL_POSITION_NED_DATA, ATTITUDE_DATA) {
+        let q = UnitQuaternion::from_euler_angles(
+            f64::from(rpy[0]),
+            f64::from(rpy[1]),
+            f64::from(rpy[2]),
+        );
+        let mut pose_covariance = [0.0f32; 21];
+        pose_covariance[0] = f32::NAN;
+        let mut velocity_covariance = [0.0f32; 21];
+        velocity_covariance[0] = f32::NAN;
+        let odometry = ODOMETRY_DATA {
+            time_usec: u64::from(time_ms) * 1000,
+            x: p_ned[0],
+            y: p_ned[1],
+            z: p_ned[2],
+            q: [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+            vx: 0.0,
+            vy: 0.0,
+            vz: 0.0,
+            rollspeed: 0.0,
+            pitchspeed: 0.0,
+            yawspeed: 0.0,
+            pose_covariance,
+            velocity_covariance,
+            frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
+            child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
+            reset_counter: 0,
+            estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_VIO,
+            quality: 0,
+        };
+        let lp = LOCAL_POSITION_NED_DATA {
+            time_boot_ms: time_ms,
+            x: p_ned[0],
+            y: p_ned[1],
+            z: p_ned[2],
+            vx: 0.0,
+            vy: 0.0,
+            vz: 0.0,
+        };
+        let att = ATTITUDE_DATA {
+            time_boot_ms: time_ms,
+            roll: rpy[0],
+            pitch: rpy[1],
+            yaw: rpy[2],
+            rollspeed: 0.0,
+            pitchspeed: 0.0,
+            yawspeed: 0.0,
+        };
+        (odometry, lp, att)
+    }
+
+    #[test]
+    fn the_fallback_gives_the_sample_odometry_gives() {
+        let states = [
+            ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0),
+            ([12.5, -3.25, -10.0], [0.05, -0.1, 0.7], 12_345),
+            ([-40.0, 25.0, -9.5], [-0.2, 0.15, 3.1], 987_654),
+            ([3.0, 4.0, -12.0], [0.0, 0.3, -2.9], 1),
+        ];
+        for (p, rpy, t) in states {
+            let (odometry, lp, att) = both(p, rpy, t);
+            let a = odometry_from_mavlink(&odometry).unwrap();
+            let b = odometry_from_local_position(&lp, &att).unwrap();
+            assert!((a.time_s - b.time_s).abs() < 1e-9, "{a:?} vs {b:?}");
+            assert_eq!(a.p_world_m, b.p_world_m);
+            // ODOMETRY's quaternion is f32: agreement to its precision.
+            let angle = (a.r_world_body.inverse() * b.r_world_body).angle();
+            assert!(angle < 1e-6, "rotations {angle} rad apart at {rpy:?}");
+            assert!((a.yaw_rad() - b.yaw_rad()).abs() < 1e-6);
+            assert_eq!(a.v_body_mps, b.v_body_mps);
+            assert_eq!(a.omega_body_radps, b.omega_body_radps);
+            assert_eq!(a.pose_covariance, b.pose_covariance);
+            assert_eq!((a.reset_counter, a.quality), (b.reset_counter, b.quality));
+        }
+    }
+
+    #[test]
+    fn non_finite_values_name_their_field() {
+        let (_, mut lp, att) = both([1.0, 2.0, 3.0], [0.0, 0.0, 0.0], 5);
+        lp.y = f32::NAN;
+        let e = odometry_from_local_position(&lp, &att).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                AdapterError::NotFinite {
+                    field: "LOCAL_POSITION_NED.y",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let (_, lp, mut att) = both([1.0, 2.0, 3.0], [0.0, 0.0, 0.0], 5);
+        att.yaw = f32::INFINITY;
+        let e = odometry_from_local_position(&lp, &att).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                AdapterError::NotFinite {
+                    field: "ATTITUDE.yaw",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+}
