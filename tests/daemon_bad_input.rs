@@ -34,12 +34,12 @@ fn a_camera_feed_that_stops_is_reported_asked_for_again_and_the_flight_goes_on()
     let mut truth = None;
     while f.now_us < (MAX_S * 1e6) as u64 {
         f.step(&mut hook).unwrap();
-        let st = f.daemon.session.stats();
+        let st = f.daemon.session().stats();
         if st.camera_losses == 1 && keyframes_at_loss.is_none() {
-            keyframes_at_loss = Some(f.daemon.pipeline.mapper().num_keyframes());
+            keyframes_at_loss = Some(f.daemon.pipeline().mapper().num_keyframes());
         }
         if f.now_us == to {
-            keyframes_at_return = Some(f.daemon.pipeline.mapper().num_keyframes());
+            keyframes_at_return = Some(f.daemon.pipeline().mapper().num_keyframes());
         }
         if st.plan_complete {
             truth = Some(f.ap.sim().truth());
@@ -47,7 +47,7 @@ fn a_camera_feed_that_stops_is_reported_asked_for_again_and_the_flight_goes_on()
         }
     }
     let truth = truth.expect("the plan was flown");
-    assert_eq!(f.daemon.session.stats().camera_losses, 1);
+    assert_eq!(f.daemon.session().stats().camera_losses, 1);
     // Odometry alone went on making keyframes while the camera was silent.
     assert!(keyframes_at_return.unwrap() > keyframes_at_loss.unwrap() + 5);
     assert!(
@@ -79,7 +79,7 @@ fn a_flight_controller_reboot_restarts_its_clock_and_the_map_goes_on() {
         .fly_to_goal(MAX_S, None, &mut hook)
         .unwrap()
         .expect("reached the goal");
-    let drops = f.daemon.pipeline.mapper().drops();
+    let drops = f.daemon.pipeline().mapper().drops();
     assert_eq!(f.daemon.decisions[0].chosen, "T2", "{drops:?}");
     // The detections after the reboot were used: none refused as older than the map.
     assert_eq!(
@@ -97,7 +97,7 @@ fn a_flight_controller_reboot_restarts_its_clock_and_the_map_goes_on() {
     );
     // The map's clock ran on: keyframe times increase through the reboot, so detections after
     // it attached to the keyframes flown after it, and the estimate stayed with the truth.
-    let (est, odom) = f.daemon.pipeline.mapper().latest().unwrap();
+    let (est, odom) = f.daemon.pipeline().mapper().latest().unwrap();
     let now_s = f.now_us as f64 * 1e-6;
     // (The vehicle's own clock is 24 s behind; the latest keyframe may be a few s old.)
     assert!(
@@ -130,7 +130,7 @@ fn a_negative_variance_in_odometry_is_dropped_and_named() {
         .fly_to_goal(MAX_S, None, &mut hook)
         .unwrap()
         .expect("reached the goal");
-    let bad = &f.daemon.session.stats().bad_values;
+    let bad = &f.daemon.session().stats().bad_values;
     assert!(bad.get("ODOMETRY").copied().unwrap_or(0) >= 50, "{bad:?}");
     assert!(goal_error(&f, &truth) < 6.0);
 }
@@ -138,10 +138,10 @@ fn a_negative_variance_in_odometry_is_dropped_and_named() {
 #[test]
 fn mavlink_1_commands_from_a_ground_station_are_answered() {
     let mut f = flight();
-    while !f.daemon.session.link_up() {
+    while !f.daemon.session().link_up() {
         f.step(&mut |_, _| true).unwrap();
     }
-    let (sys, comp) = f.daemon.session.own();
+    let (sys, comp) = f.daemon.session().own();
     let mut enc = FrameEncoder::new(255, 190);
     enc.set_version(MavlinkVersion::V1);
     let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
@@ -207,12 +207,12 @@ fn a_vehicle_that_vanishes_mid_transfer_gets_the_whole_plan_again() {
     let mut truth = None;
     while f.now_us < (MAX_S * 1e6) as u64 {
         f.step(&mut hook).unwrap();
-        if f.daemon.session.stats().plan_complete {
+        if f.daemon.session().stats().plan_complete {
             truth = Some(f.ap.sim().truth());
             break;
         }
     }
-    let st = f.daemon.session.stats().clone();
+    let st = f.daemon.session().stats().clone();
     let truth = truth.unwrap_or_else(|| panic!("the plan was flown after all: {st:?}"));
     assert!(lost_from.get().is_some(), "the plan's upload was cut");
     assert!(st.uploads_failed >= 1, "{st:?}");

@@ -35,21 +35,21 @@ fn autopilot_silent_for_5_s_pauses_uploads_keeps_the_map_and_asks_for_streams_ag
         while f.now_us < (MAX_S * 1e6) as u64 {
             if silent_from.get().is_none() && !f.daemon.uploads.is_empty() {
                 silent_from.set(Some(f.now_us));
-                keyframes_before = f.daemon.pipeline.mapper().num_keyframes();
+                keyframes_before = f.daemon.pipeline().mapper().num_keyframes();
             }
             f.step(&mut hook).unwrap();
-            if f.daemon.session.stats().plan_complete {
+            if f.daemon.session().stats().plan_complete {
                 truth = Some(f.ap.sim().truth());
                 break;
             }
         }
         truth.expect("the plan was flown after the link came back")
     };
-    let st = f.daemon.session.stats();
+    let st = f.daemon.session().stats();
     assert_eq!(st.link_losses, 1, "{st:?}");
-    assert!(f.daemon.session.link_up());
+    assert!(f.daemon.session().link_up());
     assert!(
-        f.daemon.pipeline.mapper().num_keyframes() > keyframes_before,
+        f.daemon.pipeline().mapper().num_keyframes() > keyframes_before,
         "the map was kept and grew"
     );
     assert!(
@@ -83,7 +83,7 @@ fn an_odometry_reset_starts_a_new_segment_without_false_motion() {
     }
     assert_eq!(f.daemon.decisions[0].chosen, "T2");
     // The map did not move with the jump: the latest keyframe is where the vehicle truly is.
-    let (est, _) = f.daemon.pipeline.mapper().latest().unwrap();
+    let (est, _) = f.daemon.pipeline().mapper().latest().unwrap();
     let truth = f.ap.sim().truth();
     let e = (est.p_world - truth.p_world).norm();
     assert!(
@@ -93,7 +93,7 @@ fn an_odometry_reset_starts_a_new_segment_without_false_motion() {
         truth.p_world
     );
     // The correction absorbed the jump (ODOMETRY's x is north, so (25, -10) NED is (-10, 25) ENU).
-    let c = f.daemon.pipeline.correction();
+    let c = f.daemon.pipeline().correction();
     assert!(
         (c.t_m.x + 10.0).abs() < 3.0 && (c.t_m.y - 25.0).abs() < 3.0,
         "{c:?}"
@@ -120,7 +120,7 @@ fn nan_and_infinite_fields_are_dropped_and_counted() {
         .fly_to_goal(MAX_S, None, &mut hook)
         .unwrap()
         .expect("reached the goal");
-    let bad = &f.daemon.session.stats().bad_values;
+    let bad = &f.daemon.session().stats().bad_values;
     assert!(bad.get("ODOMETRY").copied().unwrap_or(0) >= 50, "{bad:?}");
     assert!(goal_error(&f, &truth) < 6.0);
 }
@@ -140,9 +140,9 @@ fn an_unknown_track_id_mid_flight_is_a_new_landmark() {
         .fly_to_goal(MAX_S, None, &mut hook)
         .unwrap()
         .expect("reached the goal");
-    let est = f.daemon.pipeline.mapper().smoother().estimate();
+    let est = f.daemon.pipeline().mapper().smoother().estimate();
     assert!(est.contains(sightline::estimation::Key::landmark(4_000_000_000)));
-    assert!(f.daemon.pipeline.mapper().num_landmarks() >= 2);
+    assert!(f.daemon.pipeline().mapper().num_landmarks() >= 2);
     assert!(goal_error(&f, &truth) < 6.0);
 }
 
@@ -160,7 +160,7 @@ fn detections_older_than_the_map_are_dropped() {
     f.fly_to_goal(MAX_S, None, &mut hook)
         .unwrap()
         .expect("reached the goal");
-    let drops = f.daemon.pipeline.mapper().drops();
+    let drops = f.daemon.pipeline().mapper().drops();
     assert!(
         drops
             .get(&DropReason::DetectionOlderThanMap)
@@ -194,7 +194,7 @@ fn an_error_ack_keeps_the_previous_plan() {
         .fly_to_goal(MAX_S, None, &mut hook)
         .unwrap()
         .expect("reached the goal");
-    let st = f.daemon.session.stats();
+    let st = f.daemon.session().stats();
     assert_eq!(refused, 1);
     assert_eq!(st.uploads_failed, 1, "{st:?}");
     assert!(

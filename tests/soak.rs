@@ -185,9 +185,9 @@ fn the_daemon_heartbeats_at_1_hz_while_the_autopilot_is_lost_mid_upload_and_afte
     let mut during_silence = HeartbeatWatch::default();
     while f.now_us < 40_000_000 {
         let sent_before = f.daemon.heartbeats_sent.count;
-        let uploading = f.daemon.session.uploading();
+        let uploading = f.daemon.session().uploading();
         f.step(&mut hook).unwrap();
-        if uploading && !f.daemon.session.link_up() {
+        if uploading && !f.daemon.session().link_up() {
             lost_mid_upload = true;
         }
         if silent_from
@@ -198,10 +198,10 @@ fn the_daemon_heartbeats_at_1_hz_while_the_autopilot_is_lost_mid_upload_and_afte
             during_silence.record(f.now_us);
         }
     }
-    let st = f.daemon.session.stats();
+    let st = f.daemon.session().stats();
     assert!(lost_mid_upload, "the loss caught an upload: {st:?}");
     assert_eq!(st.link_losses, 1, "{st:?}");
-    assert!(f.daemon.session.link_up(), "back after the silence");
+    assert!(f.daemon.session().link_up(), "back after the silence");
     assert!(during_silence.count >= 7, "{during_silence:?}");
     let gap = f.daemon.heartbeats_sent.max_gap_s(f.now_us);
     assert!(gap <= 1.0 + 0.011, "longest gap as emitted {gap} s");

@@ -1,5 +1,5 @@
-//! `daemon_inbound`: the daemon's inbound handling — frame decoder, session and pipeline wired
-//! as `sightline replay` wires them — fed sequences of ODOMETRY, LANDMARK_OBSERVATION,
+//! `daemon_inbound`: the daemon's inbound handling — the frame decoder and the
+//! [`Daemon`](sightline::daemon::Daemon) every driver runs, its pipeline inline — fed sequences of ODOMETRY, LANDMARK_OBSERVATION,
 //! COMMAND_LONG and the rest of what a vehicle, its camera and a ground station send.
 //! Input format: [`super::ops`]; a valid autopilot heartbeat from (1, 1) comes first.
 //!
@@ -13,23 +13,27 @@
 //! - a COMMAND_LONG addressed to the daemon gets exactly one COMMAND_ACK for its command, sent
 //!   to whoever asked.
 
-use std::collections::VecDeque;
 use std::sync::OnceLock;
 
 use super::ops::{Reader, dt_us, frame, next_op};
+use mavlink::MessageData;
 use sightline::daemon::config::DaemonConfig;
 use sightline::daemon::library::{load_library, planner_params};
 use sightline::daemon::mapper::{DropReason, MAX_PENDING_DETECTIONS};
 use sightline::daemon::pipeline::{Input, Output, Pipeline};
 use sightline::daemon::qgc_wpl;
-use sightline::daemon::session::{Actions, Session};
+use sightline::daemon::session::Session;
+use sightline::daemon::{Daemon, Out, PipelineHost};
 use sightline::estimation::smoother::SmootherParams;
 use sightline::estimation::values::Variable;
 use sightline::mav::dialect::{
-    DialectMessage, HEARTBEAT_DATA, MISSION_ITEM_INT_DATA, MavAutopilot, MavMessage, MavModeFlag,
-    MavState, MavType,
+    ATTITUDE_DATA, COMMAND_ACK_DATA, COMMAND_INT_DATA, COMMAND_LONG_DATA, DialectMessage,
+    GPS_GLOBAL_ORIGIN_DATA, HEARTBEAT_DATA, LANDMARK_OBSERVATION_DATA, LOCAL_POSITION_NED_DATA,
+    MISSION_ACK_DATA, MISSION_CURRENT_DATA, MISSION_ITEM_INT_DATA, MISSION_ITEM_REACHED_DATA,
+    MISSION_REQUEST_INT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType,
+    ODOMETRY_DATA, SYSTEM_TIME_DATA,
 };
-use sightline::mav::frame::{DecodeEvent, FrameDecoder};
+use sightline::mav::frame::{DecodeEvent, Frame, FrameDecoder};
 use sightline::perception::IdentificationMode;
 use sightline::planning::{Candidate, PlannerParams};
 use sightline::rig::demo::demo_config;
@@ -39,7 +43,24 @@ use sightline::sitl::world::World;
 /// LANDMARK_OBSERVATION, COMMAND_LONG, COMMAND_ACK, MISSION_CURRENT, MISSION_REQUEST_INT,
 /// MISSION_REQUEST, MISSION_ACK, MISSION_ITEM_REACHED, GPS_GLOBAL_ORIGIN, ATTITUDE,
 /// LOCAL_POSITION_NED, SYSTEM_TIME, COMMAND_INT.
-pub const KINDS: &[u32] = &[0, 331, 43210, 76, 77, 42, 51, 40, 47, 46, 49, 30, 32, 2, 75];
+#[allow(deprecated)] // MISSION_REQUEST: ArduPilot still asks for items with it.
+pub const KINDS: &[u32] = &[
+    HEARTBEAT_DATA::ID,
+    ODOMETRY_DATA::ID,
+    LANDMARK_OBSERVATION_DATA::ID,
+    COMMAND_LONG_DATA::ID,
+    COMMAND_ACK_DATA::ID,
+    MISSION_CURRENT_DATA::ID,
+    MISSION_REQUEST_INT_DATA::ID,
+    sightline::mav::dialect::MISSION_REQUEST_DATA::ID,
+    MISSION_ACK_DATA::ID,
+    MISSION_ITEM_REACHED_DATA::ID,
+    GPS_GLOBAL_ORIGIN_DATA::ID,
+    ATTITUDE_DATA::ID,
+    LOCAL_POSITION_NED_DATA::ID,
+    SYSTEM_TIME_DATA::ID,
+    COMMAND_INT_DATA::ID,
+];
 /// Who sends: the autopilot, the camera, a ground station, another vehicle.
 pub const SENDERS: &[(u8, u8)] = &[(1, 1), (1, 100), (255, 190), (2, 1)];
 
@@ -88,48 +109,29 @@ pub fn autopilot_heartbeat() -> DialectMessage {
     .into()
 }
 
-#[derive(Default)]
-struct Tally {
+/// The pipeline inline, counting what it is fed and the observations it attaches.
+struct Counting {
+    pipeline: Pipeline,
     odometry_inputs: u64,
     detection_inputs: u64,
     observations: u64,
-    /// COMMAND_ACKs sent: (command id, to system, to component).
-    command_acks: Vec<(u16, u8, u8)>,
 }
 
-/// Runs the pipeline on `a`'s inputs, feeding its outputs back to the session (as replay does).
-fn run(
-    a: Actions,
-    now_us: u64,
-    session: &mut Session,
-    pipeline: &mut Pipeline,
-    tally: &mut Tally,
-) -> Vec<DialectMessage> {
-    let mut send = a.send;
-    let mut pending: VecDeque<Input> = a.inputs.into();
-    while let Some(input) = pending.pop_front() {
+impl PipelineHost for Counting {
+    fn submit(&mut self, input: Input) -> Vec<Output> {
         match &input {
-            Input::Odometry(_) => tally.odometry_inputs += 1,
-            Input::Detection(_) => tally.detection_inputs += 1,
+            Input::Odometry(_) => self.odometry_inputs += 1,
+            Input::Detection(_) => self.detection_inputs += 1,
             _ => {}
         }
-        for o in pipeline.handle(input) {
-            if let Output::Keyframe(u) = &o {
-                tally.observations += u.observations as u64;
+        let outs = self.pipeline.handle(input);
+        for o in &outs {
+            if let Output::Keyframe(u) = o {
+                self.observations += u.observations as u64;
             }
-            let b = session.on_output(&o, now_us);
-            send.extend(b.send);
-            pending.extend(b.inputs);
         }
+        outs
     }
-    for m in &send {
-        if let Some(MavMessage::COMMAND_ACK(ack)) = m.as_standard() {
-            tally
-                .command_acks
-                .push((ack.command as u16, ack.target_system, ack.target_component));
-        }
-    }
-    send
 }
 
 fn check_finite(pipeline: &Pipeline) {
@@ -167,23 +169,164 @@ fn detection_drops(pipeline: &Pipeline) -> u64 {
         .sum()
 }
 
+/// The daemon the target drives (the one-landmark demo's, its pipeline inline), checking the
+/// invariants after every frame.
+pub struct Harness {
+    daemon: Daemon<Counting>,
+    /// COMMAND_ACKs sent: (command id, to system, to component).
+    command_acks: Vec<(u16, u8, u8)>,
+    keyframes: usize,
+    landmarks: usize,
+}
+
+impl Default for Harness {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Harness {
+    /// A fresh daemon.
+    pub fn new() -> Self {
+        let fx = fixture();
+        let pipeline = Pipeline::new(
+            &fx.cfg,
+            fx.candidates.clone(),
+            fx.params,
+            SmootherParams::default(),
+        );
+        let host = Counting {
+            pipeline,
+            odometry_inputs: 0,
+            detection_inputs: 0,
+            observations: 0,
+        };
+        Harness {
+            daemon: Daemon::new(Session::new(fx.cfg.clone(), fx.survey.clone()), host),
+            command_acks: Vec::new(),
+            keyframes: 0,
+            landmarks: 0,
+        }
+    }
+
+    /// The daemon's ids.
+    pub fn own(&self) -> (u8, u8) {
+        self.daemon.own()
+    }
+
+    fn tally(&mut self, outs: &[Out]) {
+        for o in outs {
+            if let Out::Send(DialectMessage::Standard(MavMessage::COMMAND_ACK(ack))) = o {
+                self.command_acks.push((
+                    ack.command as u16,
+                    ack.target_system,
+                    ack.target_component,
+                ));
+            }
+        }
+    }
+
+    /// Advances the clock.
+    pub fn tick(&mut self, now_us: u64) -> Vec<Out> {
+        let outs = self.daemon.on_tick(now_us);
+        self.tally(&outs);
+        outs
+    }
+
+    /// One frame: what the daemon answers, having checked that nothing was lost (an ODOMETRY
+    /// or LANDMARK_OBSERVATION from the vehicle became one input or one bad value) and that a
+    /// command to us got exactly one ACK.
+    pub fn frame(&mut self, f: &Frame, now_us: u64) -> Vec<Out> {
+        let bad_before = self.daemon.stats().bad_values.clone();
+        let host = self.daemon.host();
+        let (odo_before, det_before) = (host.odometry_inputs, host.detection_inputs);
+        let acks_before = self.command_acks.len();
+        let own = self.daemon.own();
+        let outs = self.daemon.on_frame(now_us, f);
+        self.tally(&outs);
+        let bad = |name: &str, stats: &std::collections::BTreeMap<String, u64>| {
+            stats.get(name).copied().unwrap_or(0)
+        };
+        let bad_after = &self.daemon.stats().bad_values;
+        let host = self.daemon.host();
+        let from_vehicle = f.header.sysid == own.0;
+        let (sys, comp) = f.sender();
+        match &f.message {
+            Ok(m) if from_vehicle && m.as_landmark_observation().is_some() => {
+                let used = host.detection_inputs - det_before;
+                let refused = bad("LANDMARK_OBSERVATION", bad_after)
+                    - bad("LANDMARK_OBSERVATION", &bad_before);
+                assert_eq!(
+                    used + refused,
+                    1,
+                    "a LANDMARK_OBSERVATION became {used} detections and {refused} bad values"
+                );
+            }
+            Ok(DialectMessage::Standard(MavMessage::ODOMETRY(_))) if from_vehicle => {
+                let used = host.odometry_inputs - odo_before;
+                let refused = bad("ODOMETRY", bad_after) - bad("ODOMETRY", &bad_before);
+                assert_eq!(
+                    used + refused,
+                    1,
+                    "an ODOMETRY became {used} samples and {refused} bad values"
+                );
+            }
+            Ok(DialectMessage::Standard(MavMessage::COMMAND_LONG(c)))
+                if (c.target_system, c.target_component) == own =>
+            {
+                let acks: Vec<_> = self.command_acks[acks_before..]
+                    .iter()
+                    .filter(|a| a.0 == c.command as u16)
+                    .collect();
+                assert_eq!(
+                    acks,
+                    [&(c.command as u16, sys, comp)],
+                    "COMMAND_LONG {:?} from ({sys}, {comp}) got these ACKs",
+                    c.command
+                );
+            }
+            _ => {}
+        }
+        outs
+    }
+
+    /// The map's invariants: everything finite, keyframes and landmarks never removed, every
+    /// detection attached, dropped or waiting.
+    pub fn check(&mut self) {
+        let host = self.daemon.host();
+        check_finite(&host.pipeline);
+        let m = host.pipeline.mapper();
+        assert!(
+            m.num_keyframes() >= self.keyframes,
+            "keyframes were removed"
+        );
+        assert!(
+            m.num_landmarks() >= self.landmarks,
+            "landmarks were removed"
+        );
+        (self.keyframes, self.landmarks) = (m.num_keyframes(), m.num_landmarks());
+        let drops = detection_drops(&host.pipeline);
+        let accounted = host.observations + drops;
+        assert!(
+            accounted <= host.detection_inputs
+                && host.detection_inputs - accounted <= MAX_PENDING_DETECTIONS as u64,
+            "{} detections in, {} attached, {} dropped: {} unaccounted",
+            host.detection_inputs,
+            host.observations,
+            drops,
+            host.detection_inputs as i64 - accounted as i64
+        );
+    }
+}
+
 /// The target.
 pub fn daemon_inbound(data: &[u8]) {
-    let fx = fixture();
-    let mut session = Session::new(fx.cfg.clone(), fx.survey.clone());
-    let mut pipeline = Pipeline::new(
-        &fx.cfg,
-        fx.candidates.clone(),
-        fx.params,
-        SmootherParams::default(),
-    );
+    let mut h = Harness::new();
     let mut dec = FrameDecoder::new();
-    let mut tally = Tally::default();
     let mut now_us = 0u64;
     let mut seq = 0u8;
     let mut r = Reader::new(data);
     let mut first = true;
-    let (mut keyframes, mut landmarks) = (0, 0);
     loop {
         let (sys, comp, msg_id, payload, dt) = if first {
             first = false;
@@ -200,8 +343,7 @@ pub fn daemon_inbound(data: &[u8]) {
                 }
                 None => {
                     now_us += dt_us(op.dt);
-                    let a = session.on_tick(now_us);
-                    run(a, now_us, &mut session, &mut pipeline, &mut tally);
+                    h.tick(now_us);
                     continue;
                 }
             }
@@ -213,71 +355,9 @@ pub fn daemon_inbound(data: &[u8]) {
             let DecodeEvent::Frame(f) = e else {
                 panic!("a frame built with its own checksum was skipped: {e:?}")
             };
-            let bad_before = session.stats().bad_values.clone();
-            let (odo_before, det_before) = (tally.odometry_inputs, tally.detection_inputs);
-            let acks_before = tally.command_acks.len();
-            let own = session.own();
-            let a = session.on_frame(&f, now_us);
-            run(a, now_us, &mut session, &mut pipeline, &mut tally);
-            let bad = |name: &str, stats: &std::collections::BTreeMap<String, u64>| {
-                stats.get(name).copied().unwrap_or(0)
-            };
-            let bad_after = &session.stats().bad_values;
-            let from_vehicle = f.header.sysid == own.0;
-            match &f.message {
-                Ok(m) if from_vehicle && m.as_landmark_observation().is_some() => {
-                    let used = tally.detection_inputs - det_before;
-                    let refused = bad("LANDMARK_OBSERVATION", bad_after)
-                        - bad("LANDMARK_OBSERVATION", &bad_before);
-                    assert_eq!(
-                        used + refused,
-                        1,
-                        "a LANDMARK_OBSERVATION became {used} detections and {refused} bad values"
-                    );
-                }
-                Ok(DialectMessage::Standard(MavMessage::ODOMETRY(_))) if from_vehicle => {
-                    let used = tally.odometry_inputs - odo_before;
-                    let refused = bad("ODOMETRY", bad_after) - bad("ODOMETRY", &bad_before);
-                    assert_eq!(
-                        used + refused,
-                        1,
-                        "an ODOMETRY became {used} samples and {refused} bad values"
-                    );
-                }
-                Ok(DialectMessage::Standard(MavMessage::COMMAND_LONG(c)))
-                    if (c.target_system, c.target_component) == own =>
-                {
-                    let acks: Vec<_> = tally.command_acks[acks_before..]
-                        .iter()
-                        .filter(|a| a.0 == c.command as u16)
-                        .collect();
-                    assert_eq!(
-                        acks,
-                        [&(c.command as u16, sys, comp)],
-                        "COMMAND_LONG {:?} from ({sys}, {comp}) got these ACKs",
-                        c.command
-                    );
-                }
-                _ => {}
-            }
+            h.frame(&f, now_us);
         }
-        let a = session.on_tick(now_us);
-        run(a, now_us, &mut session, &mut pipeline, &mut tally);
-
-        check_finite(&pipeline);
-        let m = pipeline.mapper();
-        assert!(m.num_keyframes() >= keyframes, "keyframes were removed");
-        assert!(m.num_landmarks() >= landmarks, "landmarks were removed");
-        (keyframes, landmarks) = (m.num_keyframes(), m.num_landmarks());
-        let accounted = tally.observations + detection_drops(&pipeline);
-        assert!(
-            accounted <= tally.detection_inputs
-                && tally.detection_inputs - accounted <= MAX_PENDING_DETECTIONS as u64,
-            "{} detections in, {} attached, {} dropped: {} unaccounted",
-            tally.detection_inputs,
-            tally.observations,
-            detection_drops(&pipeline),
-            tally.detection_inputs as i64 - accounted as i64
-        );
+        h.tick(now_us);
+        h.check();
     }
 }

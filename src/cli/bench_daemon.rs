@@ -254,8 +254,8 @@ fn large_map(args: &BenchDaemonArgs, base: &World) -> anyhow::Result<LargeMap> {
     let _ = std::fs::remove_dir_all(&dir);
     let (chi2_left_rel, marginals_ms, planner_ms) = breakdown?;
     Ok(LargeMap {
-        keyframes: f.daemon.pipeline.mapper().num_keyframes(),
-        landmarks: f.daemon.pipeline.mapper().num_landmarks(),
+        keyframes: f.daemon.pipeline().mapper().num_keyframes(),
+        landmarks: f.daemon.pipeline().mapper().num_landmarks(),
         candidates: cands.len(),
         trigger_to_mission_count_ms: count_ms,
         plan_ms: f.daemon.plan_ms.first().copied().unwrap_or(f64::NAN),
@@ -283,7 +283,7 @@ fn large_map(args: &BenchDaemonArgs, base: &World) -> anyhow::Result<LargeMap> {
 /// joint marginals and the planner run again on it (ms).
 fn stages(f: &mut Flight) -> anyhow::Result<(f64, f64, f64)> {
     use sightline::planning::{Belief, Planner};
-    let pipeline = &mut f.daemon.pipeline;
+    let pipeline = f.daemon.pipeline_mut();
     let (candidates, goal, params) = {
         let (c, g, p) = pipeline.planning_inputs();
         (c.to_vec(), g, *p)

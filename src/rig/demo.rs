@@ -10,9 +10,8 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::daemon::DaemonError;
 use crate::daemon::config::DaemonConfig;
-use crate::daemon::library::{load_library, planner_params};
+use crate::daemon::engine::{Daemon, Framer, Out as DaemonOut, PipelineHost};
 use crate::daemon::pipeline::{Decision, Input, Output, Pipeline};
-use crate::daemon::qgc_wpl;
 use crate::daemon::session::Session;
 use crate::daemon::tlog::TlogWriter;
 use crate::estimation::smoother::SmootherParams;
@@ -230,13 +229,48 @@ fn decode_all(dec: &mut FrameDecoder, bytes: &[u8]) -> Vec<Frame> {
         .collect()
 }
 
-/// The daemon side of an in-process flight: session, pipeline, encoder, tlog.
-pub struct DaemonSide {
-    /// The protocol state machine.
-    pub session: Session,
-    /// Estimation and planning.
+/// The pipeline inline, timed for the demo's report and `bench daemon` (wall ms per odometry
+/// sample and per plan, when the last plan began), keeping the latest odometry sample.
+pub struct TimedPipeline {
+    /// The pipeline.
     pub pipeline: Pipeline,
-    enc: Option<FrameEncoder>,
+    odometry_ms: Vec<f64>,
+    plan_ms: Vec<f64>,
+    plan_started: Option<Instant>,
+    last_odometry: Option<crate::mav::adapter::OdometrySample>,
+}
+
+impl PipelineHost for TimedPipeline {
+    fn submit(&mut self, input: Input) -> Vec<Output> {
+        let t0 = Instant::now();
+        let (is_odometry, is_plan) = match &input {
+            Input::Odometry(s) => {
+                self.last_odometry = Some((**s).clone());
+                (true, false)
+            }
+            Input::Plan { .. } => {
+                self.plan_started = Some(t0);
+                (false, true)
+            }
+            _ => (false, false),
+        };
+        let outs = self.pipeline.handle(input);
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        if is_odometry {
+            self.odometry_ms.push(ms);
+        }
+        if is_plan {
+            self.plan_ms.push(ms);
+        }
+        outs
+    }
+}
+
+/// The daemon side of an in-process flight: the daemon (its pipeline inline, timed), the
+/// framer, the decoder, the tlog, and what the reports read.
+pub struct DaemonSide {
+    daemon: Daemon<TimedPipeline>,
+    framer: Framer,
     dec: FrameDecoder,
     tlog: Option<TlogWriter>,
     /// Decisions taken, in order.
@@ -264,16 +298,17 @@ impl DaemonSide {
         smoother: SmootherParams,
         tlog: Option<&Path>,
     ) -> Result<Self, RigError> {
-        let candidates = load_library(&cfg.resolve(&cfg.planning.library))?;
-        let params = planner_params(cfg, mode)?;
-        let survey = match &cfg.survey.mission {
-            Some(p) => Some(qgc_wpl::load(&cfg.resolve(p))?),
-            None => None,
+        let (session, pipeline) = crate::daemon::engine::load(cfg, mode, smoother)?;
+        let host = TimedPipeline {
+            pipeline,
+            odometry_ms: Vec::new(),
+            plan_ms: Vec::new(),
+            plan_started: None,
+            last_odometry: None,
         };
         Ok(DaemonSide {
-            session: Session::new(cfg.clone(), survey),
-            pipeline: Pipeline::new(cfg, candidates, params, smoother),
-            enc: None,
+            daemon: Daemon::new(session, host),
+            framer: Framer::default(),
             dec: FrameDecoder::new(),
             tlog: tlog.map(TlogWriter::create).transpose()?,
             decisions: Vec::new(),
@@ -287,6 +322,32 @@ impl DaemonSide {
         })
     }
 
+    /// The protocol state machine.
+    pub fn session(&self) -> &Session {
+        self.daemon.session()
+    }
+
+    /// The protocol state machine, mutably (a soak restarts the survey).
+    pub fn session_mut(&mut self) -> &mut Session {
+        self.daemon.session_mut()
+    }
+
+    /// Estimation and planning.
+    pub fn pipeline(&self) -> &Pipeline {
+        &self.daemon.host().pipeline
+    }
+
+    /// Estimation and planning, mutably (marginals for reports).
+    pub fn pipeline_mut(&mut self) -> &mut Pipeline {
+        &mut self.daemon.host_mut().pipeline
+    }
+
+    /// The session and the pipeline (a soak measures what each holds).
+    pub fn into_parts(self) -> (Session, Pipeline) {
+        let (session, host) = self.daemon.into_parts();
+        (session, host.pipeline)
+    }
+
     /// Feeds received bytes; returns the bytes to send back.
     pub fn receive(&mut self, bytes: &[u8], now_us: u64) -> Result<Vec<Vec<u8>>, RigError> {
         let mut out = Vec::new();
@@ -294,80 +355,55 @@ impl DaemonSide {
             if let Some(t) = self.tlog.as_mut() {
                 t.write(now_us, &f.to_bytes())?;
             }
-            let a = self.session.on_frame(&f, now_us);
-            out.extend(self.apply(a, now_us)?);
+            let outs = self.daemon.on_frame(now_us, &f);
+            out.extend(self.emit(outs, now_us)?);
         }
         Ok(out)
     }
 
     /// Advances the daemon's timers.
     pub fn tick(&mut self, now_us: u64) -> Result<Vec<Vec<u8>>, RigError> {
-        let a = self.session.on_tick(now_us);
-        self.apply(a, now_us)
+        let outs = self.daemon.on_tick(now_us);
+        self.emit(outs, now_us)
     }
 
-    fn apply(
-        &mut self,
-        a: crate::daemon::session::Actions,
-        now_us: u64,
-    ) -> Result<Vec<Vec<u8>>, RigError> {
-        let mut send = a.send;
-        for input in a.inputs {
-            let is_plan = matches!(input, Input::Plan { .. });
-            if let Input::Odometry(s) = &input {
-                self.last_odometry = Some((**s).clone());
-            }
-            let t0 = Instant::now();
-            if is_plan {
-                self.trigger_started = Some(t0);
-            }
-            let is_odometry = matches!(input, Input::Odometry(_));
-            let outs = self.pipeline.handle(input);
-            if is_odometry {
-                self.odometry_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-            }
-            if is_plan {
-                self.plan_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-            }
-            for o in outs {
-                match &o {
-                    Output::Decision(d) => self.decisions.push((**d).clone()),
-                    Output::Upload(u) => self.uploads.push(u.clone()),
-                    _ => {}
-                }
-                let b = self.session.on_output(&o, now_us);
-                send.extend(b.send);
-                // Inputs produced while handling an output (an upload refused at once).
-                for i in b.inputs {
-                    for o2 in self.pipeline.handle(i) {
-                        let c = self.session.on_output(&o2, now_us);
-                        send.extend(c.send);
-                    }
-                }
-            }
+    /// Records what the daemon answered and frames what it sends.
+    fn emit(&mut self, outs: Vec<DaemonOut>, now_us: u64) -> Result<Vec<Vec<u8>>, RigError> {
+        let host = self.daemon.host_mut();
+        self.odometry_ms.append(&mut host.odometry_ms);
+        self.plan_ms.append(&mut host.plan_ms);
+        if let Some(t0) = host.plan_started.take() {
+            self.trigger_started = Some(t0);
         }
-        let (sys, comp) = self.session.own();
-        if self
-            .enc
-            .as_ref()
-            .is_some_and(|e| (e.sysid(), e.compid()) != (sys, comp))
-        {
-            self.enc = None;
+        if let Some(s) = host.last_odometry.take() {
+            self.last_odometry = Some(s);
         }
-        let enc = self.enc.get_or_insert_with(|| FrameEncoder::new(sys, comp));
-        let mut out = Vec::with_capacity(send.len());
-        for m in &send {
+        let own = self.daemon.own();
+        let mut out = Vec::with_capacity(outs.len());
+        for o in outs {
+            let m = match o {
+                DaemonOut::Send(m) => m,
+                DaemonOut::Answer(Output::Decision(d)) => {
+                    self.decisions.push(*d);
+                    continue;
+                }
+                DaemonOut::Answer(Output::Upload(u)) => {
+                    self.uploads.push(u);
+                    continue;
+                }
+                DaemonOut::Answer(_) => continue,
+            };
             if let (Some(t0), DialectMessage::Standard(MavMessage::MISSION_COUNT(_))) =
-                (self.trigger_started, m)
+                (self.trigger_started, &m)
             {
                 self.trigger_to_count_ms
                     .push(t0.elapsed().as_secs_f64() * 1e3);
                 self.trigger_started = None;
             }
-            if let DialectMessage::Standard(MavMessage::HEARTBEAT(_)) = m {
+            if let DialectMessage::Standard(MavMessage::HEARTBEAT(_)) = &m {
                 self.heartbeats_sent.record(now_us);
             }
-            let b = enc.encode(m).map_err(|e| DaemonError::Link {
+            let b = self.framer.encode(own, &m).map_err(|e| DaemonError::Link {
                 endpoint: "in-process".into(),
                 message: e.to_string(),
             })?;
@@ -529,7 +565,12 @@ impl Flight {
         while !to_sitl.is_empty() {
             for b in &to_sitl {
                 for f in decode_all(&mut self.sitl_dec, b) {
-                    if f.header.msg_id == 0 && f.header.compid == self.daemon_compid {
+                    if f.header.compid == self.daemon_compid
+                        && matches!(
+                            f.message,
+                            Ok(DialectMessage::Standard(MavMessage::HEARTBEAT(_)))
+                        )
+                    {
                         self.heartbeats.record(self.now_us);
                     }
                     self.ap.on_frame(Dest::Peer(0), &f, now_s);
@@ -597,7 +638,7 @@ impl Flight {
                 }
             }
             self.step(hook)?;
-            if self.daemon.session.stats().plan_complete && done_at_us.is_none() {
+            if self.daemon.session().stats().plan_complete && done_at_us.is_none() {
                 done_at_us = Some(self.now_us);
             }
             if let Some(t) = done_at_us
@@ -642,39 +683,28 @@ pub fn run(opts: &DemoOptions) -> Result<DemoReport, RigError> {
         file: opts.world.display().to_string(),
         message: format!("the demo did not reach the goal in {MAX_FLIGHT_S} s of flight"),
     })?;
-    let mapper = daemon.pipeline.mapper_mut();
+    let mapper = daemon.pipeline_mut().mapper_mut();
     let cov: Matrix3<f64> = mapper.current_position_covariance()?;
     let odom_now = daemon
         .last_odometry
         .as_ref()
         .map(|s| s.p_world_m)
         .unwrap_or_default();
-    let est = daemon.pipeline.correction().odom_to_map(&odom_now);
+    let est = daemon.pipeline().correction().odom_to_map(&odom_now);
     let e = truth.p_world - est;
     let nees = cov
         .try_inverse()
         .map(|i| (e.transpose() * i * e)[(0, 0)])
         .unwrap_or(f64::NAN);
     let goal = Vector3::from(cfg.planning.goal_m);
-    let estimate_xy = keyframe_track(&daemon.pipeline);
-    let ellipses_xy = ellipses(&mut daemon.pipeline)?;
-    let reidentified_xy = reidentifications(&daemon.pipeline);
-    let landmarks_xy = daemon
-        .pipeline
-        .mapper()
-        .smoother()
-        .estimate()
+    let estimate_xy = keyframe_track(daemon.pipeline());
+    let ellipses_xy = ellipses(daemon.pipeline_mut())?;
+    let reidentified_xy = reidentifications(daemon.pipeline());
+    let estimate = daemon.pipeline().mapper().smoother().estimate();
+    let landmarks_xy = estimate
         .iter()
         .filter(|(k, _)| !k.is_pose())
-        .filter_map(|(k, _)| {
-            daemon
-                .pipeline
-                .mapper()
-                .smoother()
-                .estimate()
-                .get::<crate::estimation::Point3>(k)
-                .ok()
-        })
+        .filter_map(|(k, _)| estimate.get::<crate::estimation::Point3>(k).ok())
         .map(|p| [p.0.x, p.0.y])
         .collect();
     Ok(DemoReport {
@@ -700,7 +730,7 @@ pub fn run(opts: &DemoOptions) -> Result<DemoReport, RigError> {
             true_goal_error_m: (truth.p_world - goal).norm(),
             true_estimate_error_m: e.norm(),
             nees,
-            reuploads: daemon.session.stats().reuploads,
+            reuploads: daemon.session().stats().reuploads,
         },
         timings: DemoTimings {
             plan_ms: daemon.plan_ms.first().copied().unwrap_or(f64::NAN),

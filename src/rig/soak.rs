@@ -27,7 +27,7 @@ use crate::estimation::smoother::SmootherParams;
 use crate::mav::dialect::{COMMAND_LONG_DATA, MavCmd, MavMessage, MavMissionType};
 use crate::perception::IdentificationMode;
 use crate::rig::RigError;
-use crate::rig::demo::{DaemonSide, Flight, SETTLE_AT_GOAL_S, demo_config};
+use crate::rig::demo::{Flight, SETTLE_AT_GOAL_S, demo_config};
 use crate::sitl::autopilot::{OdometryFaults, Out};
 use crate::sitl::impair::ImpairParams;
 use crate::sitl::world::World;
@@ -325,7 +325,7 @@ fn snake(s: &str) -> String {
 impl Totals {
     /// Adds the counters of `f` (the flight ends or the report is taken).
     fn absorb(&mut self, f: &Flight) {
-        let st = f.daemon.session.stats();
+        let st = f.daemon.session().stats();
         self.uploads.attempted += st.uploads_attempted;
         self.uploads.completed += st.uploads_completed;
         self.uploads.retried += st.uploads_retried;
@@ -338,7 +338,7 @@ impl Totals {
                 *self.dropped.entry(k).or_insert(0) += n;
             }
         };
-        for (r, n) in f.daemon.pipeline.mapper().drops() {
+        for (r, n) in f.daemon.pipeline().mapper().drops() {
             add(snake(&format!("{r:?}")), *n);
         }
         for (m, n) in &st.bad_values {
@@ -356,7 +356,7 @@ impl Totals {
             add("link_corrupted_to_daemon".into(), l.to_daemon.corrupted);
             add("link_corrupted_to_sitl".into(), l.to_sitl.corrupted);
         }
-        let m = f.daemon.pipeline.mapper();
+        let m = f.daemon.pipeline().mapper();
         self.keyframes += m.num_keyframes() as u64;
         self.landmarks += m.num_landmarks() as u64;
         self.heartbeats += f.heartbeats.count;
@@ -482,7 +482,7 @@ impl<'a> Soak<'a> {
             if self.next_minute == RSS_BASE_MINUTE {
                 self.details.rss_base_mb = rss(Rss::Current);
             }
-            let kf = self.totals.keyframes + f.daemon.pipeline.mapper().num_keyframes() as u64;
+            let kf = self.totals.keyframes + f.daemon.pipeline().mapper().num_keyframes() as u64;
             self.keyframes_at_minute.insert(self.next_minute, kf);
             self.next_minute += 1;
         }
@@ -502,7 +502,7 @@ impl<'a> Soak<'a> {
     }
 
     fn ask_to_plan(&mut self, f: &mut Flight) -> Result<(), RigError> {
-        let (sys, comp) = f.daemon.session.own();
+        let (sys, comp) = f.daemon.session().own();
         let cmd = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
             param1: 0.0,
             param2: 0.0,
@@ -526,12 +526,12 @@ impl<'a> Soak<'a> {
         f: &mut Flight,
         rss: &mut dyn FnMut(Rss) -> Option<f64>,
     ) -> Result<CycleEnd, RigError> {
-        f.daemon.pipeline.end_plan();
+        f.daemon.pipeline_mut().end_plan();
         let survey = self.survey();
-        f.daemon.session.restart_survey(Some(survey));
+        f.daemon.session_mut().restart_survey(Some(survey));
         let start_us = f.now_us;
-        let plans_before = f.daemon.session.stats().plan_requests;
-        let mut failed_seen = f.daemon.session.stats().uploads_failed;
+        let plans_before = f.daemon.session().stats().plan_requests;
+        let mut failed_seen = f.daemon.session().stats().uploads_failed;
         let mut goal_at: Option<u64> = None;
         let timeout_us = (self.opts.cycle_timeout_s * 1e6) as u64;
         loop {
@@ -559,7 +559,7 @@ impl<'a> Soak<'a> {
                 f.step(&mut hook)?;
             }
             self.minute(f, rss);
-            let st = f.daemon.session.stats();
+            let st = f.daemon.session().stats();
             if st.plan_complete && goal_at.is_none() {
                 goal_at = Some(f.now_us);
             }
@@ -574,17 +574,17 @@ impl<'a> Soak<'a> {
             // The operator's part: fly the survey again if its upload or start failed; ask
             // for a plan again if the plan's first upload failed (the vehicle still holds
             // the survey).
-            if f.daemon.session.autostart() == Autostart::Failed {
+            if f.daemon.session().autostart() == Autostart::Failed {
                 self.details.operator_retries += 1;
-                f.daemon.session.restart_survey(None);
+                f.daemon.session_mut().restart_survey(None);
             }
-            let st = f.daemon.session.stats();
+            let st = f.daemon.session().stats();
             if st.uploads_failed > failed_seen {
                 failed_seen = st.uploads_failed;
                 if st.plan_requests > plans_before
-                    && !f.daemon.session.uploading()
-                    && f.daemon.session.mission() == Some(MissionKind::Survey)
-                    && f.daemon.session.autostart() == Autostart::Off
+                    && !f.daemon.session().uploading()
+                    && f.daemon.session().mission() == Some(MissionKind::Survey)
+                    && f.daemon.session().autostart() == Autostart::Off
                 {
                     self.ask_to_plan(f)?;
                 }
@@ -724,9 +724,7 @@ fn dismantle(
         drop(ap);
         h1 = mem(Rss::Heap);
         rss1 = mem(Rss::Current);
-        let DaemonSide {
-            session, pipeline, ..
-        } = daemon;
+        let (session, pipeline) = daemon.into_parts();
         drop(pipeline);
         h2 = mem(Rss::Heap);
         drop(session);

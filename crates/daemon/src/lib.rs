@@ -9,24 +9,30 @@
 //!   frame, fed [`pipeline::Input`]s in order and answering [`pipeline::Output`]s. Its answers
 //!   depend only on the order and content of its inputs, so a live run, a replay and the demo
 //!   reach the same decisions bit for bit.
-//! - [`session`] (pure): the MAVLink side — the autopilot's heartbeat, stream requests, the
-//!   origin, mission uploads, triggers, the survey autostart — as a state machine fed frames and
-//!   the clock, returning messages to send and inputs for the pipeline.
-//! - [`runtime`]: tokio wiring for `sightline run` (the pipeline on its own thread, the link,
-//!   the tlog, signals); [`demo`]: the SITL and the daemon in one process on a virtual clock;
-//!   [`replay`]: a recorded flight through the same pipeline; [`soak`]: demo flights cycle after
-//!   cycle for hours under a bad link.
+//! - [`session`] (pure): the MAVLink side — heartbeats, stream requests, the origin, mission
+//!   uploads, triggers, the survey autostart — as state machines fed frames and the clock,
+//!   returning messages to send and inputs for the pipeline.
+//! - [`engine`] (pure): the two wired together as one [`Daemon`] (`on_frame`, `on_tick` →
+//!   messages to send and the pipeline's answers), the pipeline inline or on its own thread
+//!   ([`pipeline_thread`]); every driver runs it.
+//! - Drivers: [`runtime`] (tokio wiring for `sightline run`: the link, the tlog, the pipeline
+//!   thread) and [`replay`] (a recorded flight on its recorded clock); above this crate, the
+//!   `sightline` binary's rig flies it against the SITL (the demo, the soak).
 
 pub mod config;
+pub mod engine;
 pub mod keyframer;
 pub mod library;
 pub mod mapper;
 pub mod pipeline;
+pub mod pipeline_thread;
 pub mod qgc_wpl;
 pub mod replay;
 pub mod runtime;
 pub mod session;
 pub mod tlog;
+
+pub use engine::{Daemon, Out, PipelineHost};
 
 use sightline_core::estimation::EstimationError;
 use sightline_core::planning::PlanError;

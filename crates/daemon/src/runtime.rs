@@ -1,11 +1,13 @@
 //! `sightline run`: the daemon on a real link. The link task owns the socket, the session and
-//! the tlog; the pipeline (smoother and planner) runs on its own thread, fed in order through a
-//! channel, so a slow update or a plan never stalls the link or the heartbeat.
+//! the tlog; the pipeline (smoother and planner) runs on its own thread
+//! ([`PipelineThread`]), so a slow update or a plan never stalls the link or the heartbeat.
+//! [`Runtime`] is the link task's state and its three events (frames in, a pipeline answer, a
+//! tick); [`run`] only waits for them and sends what they return.
 
-use std::io::Write;
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::mpsc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -13,15 +15,14 @@ use tokio_util::sync::CancellationToken;
 
 use super::DaemonError;
 use super::config::DaemonConfig;
-use super::library::{load_library, planner_params};
-use super::pipeline::{Input, Output, Pipeline};
-use super::qgc_wpl;
-use super::session::{Actions, Session, SessionStats};
+use super::engine::{Daemon, Framer, Out, load};
+use super::pipeline::Output;
+use super::pipeline_thread::{Answer, PipelineThread};
+use super::session::SessionStats;
 use super::tlog::TlogWriter;
 use sightline_core::estimation::smoother::SmootherParams;
 use sightline_core::perception::IdentificationMode;
-use sightline_mavlink::dialect::DialectMessage;
-use sightline_mavlink::frame::{DecodeEvent, FrameDecoder, FrameEncoder};
+use sightline_mavlink::frame::{DecodeEvent, FrameDecoder};
 use sightline_mavlink::transport::{Endpoint, PeerId, UdpLink};
 
 /// How to run.
@@ -172,126 +173,210 @@ fn epoch_us() -> u64 {
         .unwrap_or(0)
 }
 
-/// Runs the daemon until `shutdown` fires.
-pub async fn run(opts: RunOptions, shutdown: CancellationToken) -> Result<RunSummary, DaemonError> {
-    let cfg = &opts.config;
-    let candidates = load_library(&cfg.resolve(&cfg.planning.library))?;
-    let params = planner_params(cfg, opts.mode)?;
-    let survey = match &cfg.survey.mission {
-        Some(p) => Some(qgc_wpl::load(&cfg.resolve(p))?),
-        None => None,
-    };
-    let mut tlog = opts.tlog.as_deref().map(TlogWriter::create).transpose()?;
-    let mut json_log = match &opts.json_log {
-        Some(p) => Some(std::io::BufWriter::new(std::fs::File::create(p).map_err(
-            |source| DaemonError::Tlog {
-                path: p.display().to_string(),
-                source,
+/// When an event happens: on the daemon's clock (what the session times with) and on the
+/// tlog's (µs since the Unix epoch, as pymavlink expects).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Stamp {
+    /// µs since the daemon started.
+    pub now_us: u64,
+    /// µs since the Unix epoch.
+    pub tlog_us: u64,
+}
+
+/// The link task's state: the daemon with its pipeline thread, the framer, the logs, the
+/// counters. Each event returns the frames to send.
+pub struct Runtime {
+    daemon: Daemon<PipelineThread>,
+    framer: Framer,
+    tlog: Option<TlogWriter>,
+    json_log: Option<BufWriter<File>>,
+    summary: RunSummary,
+}
+
+impl Runtime {
+    /// Loads what `opts` names (library, survey), creates the logs, starts the pipeline thread.
+    pub fn start(opts: &RunOptions) -> Result<Self, DaemonError> {
+        let (session, pipeline) = load(&opts.config, opts.mode, opts.smoother.clone())?;
+        tracing::info!(
+            candidates = pipeline.planning_inputs().0.len(),
+            "library loaded"
+        );
+        let tlog = opts.tlog.as_deref().map(TlogWriter::create).transpose()?;
+        let json_log = match &opts.json_log {
+            Some(p) => Some(BufWriter::new(File::create(p).map_err(|source| {
+                DaemonError::Tlog {
+                    path: p.display().to_string(),
+                    source,
+                }
+            })?)),
+            None => None,
+        };
+        Ok(Runtime {
+            daemon: Daemon::new(session, PipelineThread::spawn(pipeline)?),
+            framer: Framer::default(),
+            tlog,
+            json_log,
+            summary: RunSummary {
+                frames_in: 0,
+                frames_out: 0,
+                skipped_in: 0,
+                session: SessionStats::default(),
+                decisions: 0,
             },
-        )?)),
-        None => None,
-    };
-    let mut conn = Conn::open(&cfg.link.connect).await?;
-    tracing::info!(connect = %cfg.link.connect, mode = ?opts.mode, candidates = candidates.len(), "sightline daemon up");
-    let mut session = Session::new(cfg.clone(), survey);
-
-    // The pipeline's thread: inputs in order, outputs back with the wall time each took.
-    let (in_tx, in_rx) = mpsc::channel::<Input>();
-    let (out_tx, mut out_rx) = tokio::sync::mpsc::unbounded_channel::<(Output, f64)>();
-    let mut pipeline = Pipeline::new(cfg, candidates, params, opts.smoother.clone());
-    let worker = std::thread::Builder::new()
-        .name("sightline-pipeline".into())
-        .spawn(move || {
-            for input in in_rx {
-                let t0 = Instant::now();
-                let outs = pipeline.handle(input);
-                let ms = t0.elapsed().as_secs_f64() * 1e3;
-                for o in outs {
-                    if out_tx.send((o, ms)).is_err() {
-                        return;
-                    }
-                }
-            }
         })
-        .map_err(|e| link_err("pipeline thread", e))?;
+    }
 
-    let start = Instant::now();
-    let now_us = || start.elapsed().as_micros() as u64;
-    let mut enc: Option<FrameEncoder> = None;
-    let mut summary = RunSummary {
-        frames_in: 0,
-        frames_out: 0,
-        skipped_in: 0,
-        session: SessionStats::default(),
-        decisions: 0,
-    };
-    let mut tick = tokio::time::interval(Duration::from_millis(10));
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    loop {
-        let actions: Actions = tokio::select! {
-            _ = shutdown.cancelled() => break,
-            r = conn.recv() => {
-                let events = match r {
-                    Ok(e) => e,
-                    Err(e) => {
-                        tracing::warn!(error = %e, "receive failed");
-                        tokio::time::sleep(Duration::from_millis(100)).await;
-                        continue;
+    /// Decoded frames (and skipped spans) from the link.
+    pub fn on_events(
+        &mut self,
+        at: Stamp,
+        events: Vec<DecodeEvent>,
+    ) -> Result<Vec<Vec<u8>>, DaemonError> {
+        let mut outs = Vec::new();
+        for ev in events {
+            match ev {
+                DecodeEvent::Frame(f) => {
+                    self.summary.frames_in += 1;
+                    if let Some(t) = self.tlog.as_mut() {
+                        t.write(at.tlog_us, &f.to_bytes())?;
                     }
-                };
-                let mut all = Actions::default();
-                for ev in events {
-                    match ev {
-                        DecodeEvent::Frame(f) => {
-                            summary.frames_in += 1;
-                            if let Some(t) = tlog.as_mut() {
-                                t.write(epoch_us(), &f.to_bytes())?;
-                            }
-                            let a = session.on_frame(&f, now_us());
-                            all.send.extend(a.send);
-                            all.inputs.extend(a.inputs);
-                        }
-                        DecodeEvent::Skipped { .. } => summary.skipped_in += 1,
-                    }
+                    outs.extend(self.daemon.on_frame(at.now_us, &f));
                 }
-                all
+                DecodeEvent::Skipped { .. } => self.summary.skipped_in += 1,
             }
-            Some((out, ms)) = out_rx.recv() => {
-                if let Output::Decision(d) = &out {
-                    summary.decisions += 1;
-                    if let Some(j) = json_log.as_mut() {
-                        let line = serde_json::json!({"decision": d, "plan_ms": ms});
+        }
+        self.emit(at, outs, None)
+    }
+
+    /// The pipeline answered one input.
+    pub fn on_answer(&mut self, at: Stamp, answer: Answer) -> Result<Vec<Vec<u8>>, DaemonError> {
+        let outs = self.daemon.on_answers(at.now_us, answer.outputs);
+        self.emit(at, outs, Some(answer.ms))
+    }
+
+    /// The timers.
+    pub fn on_tick(&mut self, at: Stamp) -> Result<Vec<Vec<u8>>, DaemonError> {
+        let outs = self.daemon.on_tick(at.now_us);
+        self.emit(at, outs, None)
+    }
+
+    /// Waits (blocking, outside an async task) until the pipeline answered every input handed
+    /// to it, answering in turn what follows: a driver on a recorded clock calls it after each
+    /// event, so the pipeline sees what a live run's saw, in the same order.
+    pub fn settle(&mut self, at: Stamp) -> Result<Vec<Vec<u8>>, DaemonError> {
+        let mut frames = Vec::new();
+        while self.daemon.host().in_flight() > 0 {
+            let Some(answer) = self.daemon.host_mut().wait_answer() else {
+                return Err(stopped());
+            };
+            frames.extend(self.on_answer(at, answer)?);
+        }
+        Ok(frames)
+    }
+
+    /// The pipeline's thread, whose answers the link task waits for.
+    pub fn pipeline(&mut self) -> &mut PipelineThread {
+        self.daemon.host_mut()
+    }
+
+    /// Counts `frames` sent.
+    pub fn sent(&mut self, frames: u64) {
+        self.summary.frames_out += frames;
+    }
+
+    /// Stops the pipeline thread, flushes the tlog, returns what the run did.
+    pub fn finish(self) -> Result<RunSummary, DaemonError> {
+        let Runtime {
+            daemon,
+            tlog,
+            mut summary,
+            ..
+        } = self;
+        let (session, host) = daemon.into_parts();
+        let _ = host.join();
+        if let Some(mut t) = tlog {
+            t.flush()?;
+        }
+        summary.session = session.stats().clone();
+        Ok(summary)
+    }
+
+    /// Frames the messages among `outs` (logging them) and logs the decisions (`plan_ms`: what
+    /// the pipeline took on the input they answer).
+    fn emit(
+        &mut self,
+        at: Stamp,
+        outs: Vec<Out>,
+        plan_ms: Option<f64>,
+    ) -> Result<Vec<Vec<u8>>, DaemonError> {
+        if self.daemon.host().stopped() {
+            return Err(stopped());
+        }
+        let own = self.daemon.own();
+        let mut frames = Vec::new();
+        for o in outs {
+            match o {
+                Out::Send(m) => {
+                    let b = self
+                        .framer
+                        .encode(own, &m)
+                        .map_err(|e| link_err("encode", e))?;
+                    if let Some(t) = self.tlog.as_mut() {
+                        t.write(at.tlog_us, &b)?;
+                    }
+                    frames.push(b);
+                }
+                Out::Answer(Output::Decision(d)) => {
+                    self.summary.decisions += 1;
+                    if let Some(j) = self.json_log.as_mut() {
+                        let line = serde_json::json!({"decision": d, "plan_ms": plan_ms});
                         let _ = writeln!(j, "{line}");
                         let _ = j.flush();
                     }
                 }
-                session.on_output(&out, now_us())
+                Out::Answer(_) => {}
             }
-            _ = tick.tick() => session.on_tick(now_us()),
+        }
+        Ok(frames)
+    }
+}
+
+fn stopped() -> DaemonError {
+    link_err("pipeline thread", "stopped")
+}
+
+/// Runs the daemon until `shutdown` fires.
+pub async fn run(opts: RunOptions, shutdown: CancellationToken) -> Result<RunSummary, DaemonError> {
+    let mut rt = Runtime::start(&opts)?;
+    let mut conn = Conn::open(&opts.config.link.connect).await?;
+    tracing::info!(connect = %opts.config.link.connect, mode = ?opts.mode, "sightline daemon up");
+    let start = Instant::now();
+    let stamp = || Stamp {
+        now_us: start.elapsed().as_micros() as u64,
+        tlog_us: epoch_us(),
+    };
+    let mut tick = tokio::time::interval(Duration::from_millis(10));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    loop {
+        let frames = tokio::select! {
+            _ = shutdown.cancelled() => break,
+            r = conn.recv() => match r {
+                Ok(events) => rt.on_events(stamp(), events)?,
+                Err(e) => {
+                    tracing::warn!(error = %e, "receive failed");
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                    continue;
+                }
+            },
+            Some(answer) = rt.pipeline().answer() => rt.on_answer(stamp(), answer)?,
+            _ = tick.tick() => rt.on_tick(stamp())?,
         };
-        for i in actions.inputs {
-            if in_tx.send(i).is_err() {
-                return Err(link_err("pipeline thread", "stopped"));
-            }
-        }
-        let (sys, comp) = session.own();
-        if enc
-            .as_ref()
-            .is_some_and(|e| (e.sysid(), e.compid()) != (sys, comp))
-        {
-            enc = None;
-        }
-        let e = enc.get_or_insert_with(|| FrameEncoder::new(sys, comp));
-        for m in &actions.send {
-            send_one(&mut conn, e, m, &mut tlog, &mut summary).await?;
+        for b in &frames {
+            let n = conn.send(b).await;
+            rt.sent(n);
         }
     }
-    drop(in_tx);
-    let _ = worker.join();
-    if let Some(t) = tlog.as_mut() {
-        t.flush()?;
-    }
-    summary.session = session.stats().clone();
+    let summary = rt.finish()?;
     tracing::info!(
         frames_in = summary.frames_in,
         frames_out = summary.frames_out,
@@ -299,19 +384,4 @@ pub async fn run(opts: RunOptions, shutdown: CancellationToken) -> Result<RunSum
         "sightline daemon stopped"
     );
     Ok(summary)
-}
-
-async fn send_one(
-    conn: &mut Conn,
-    enc: &mut FrameEncoder,
-    m: &DialectMessage,
-    tlog: &mut Option<TlogWriter>,
-    summary: &mut RunSummary,
-) -> Result<(), DaemonError> {
-    let b = enc.encode(m).map_err(|e| link_err("encode", e))?;
-    if let Some(t) = tlog.as_mut() {
-        t.write(epoch_us(), &b)?;
-    }
-    summary.frames_out += conn.send(&b).await;
-    Ok(())
 }
