@@ -927,8 +927,8 @@ mod local_position_tests {
             assert!((a.time_s - b.time_s).abs() < 1e-9, "{a:?} vs {b:?}");
             assert_eq!(a.p_world_m, b.p_world_m);
             // ODOMETRY's quaternion is f32: agreement to its precision.
-            let angle = (a.r_world_body.inverse() * b.r_world_body).angle();
-            assert!(angle < 1e-6, "rotations {angle} rad apart at {rpy:?}");
+            let apart = (a.r_world_body.matrix() - b.r_world_body.matrix()).amax();
+            assert!(apart < 1e-6, "rotations {apart} apart at {rpy:?}");
             assert!((a.yaw_rad() - b.yaw_rad()).abs() < 1e-6);
             assert_eq!(a.v_body_mps, b.v_body_mps);
             assert_eq!(a.omega_body_radps, b.omega_body_radps);
