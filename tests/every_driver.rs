@@ -16,7 +16,7 @@ use sightline::daemon::replay;
 use sightline::daemon::runtime::{RunOptions, Runtime, Stamp};
 use sightline::daemon::tlog::{self, TlogRecord};
 use sightline::estimation::smoother::SmootherParams;
-use sightline::mav::dialect::{DialectMessage, MISSION_ITEM_INT_DATA, MavMessage};
+use sightline::mav::dialect::{DialectMessage, MavMessage};
 use sightline::mav::frame::{DecodeEvent, FrameDecoder};
 use sightline::perception::IdentificationMode;
 use sightline::rig::demo::{self, DaemonSide, DemoOptions};
@@ -35,8 +35,9 @@ struct Run {
     decisions: Vec<serde_json::Value>,
     /// The uploads the pipeline asked for (the runtime reports them only on the wire).
     uploads: Option<Vec<Upload>>,
-    /// Every distinct mission item sent, in the order first sent (resends are repeats).
-    items: Vec<MISSION_ITEM_INT_DATA>,
+    /// Every distinct mission item sent, in the order first sent (resends are repeats), as
+    /// printed: exact, and equal to itself where a yaw is NaN ("keep the heading").
+    items: Vec<String>,
     /// Every STATUSTEXT sent, in order.
     texts: Vec<String>,
 }
@@ -44,8 +45,11 @@ struct Run {
 impl Run {
     fn sent(&mut self, m: &DialectMessage) {
         match m.as_standard() {
-            Some(MavMessage::MISSION_ITEM_INT(it)) if !self.items.contains(it) => {
-                self.items.push(it.clone());
+            Some(MavMessage::MISSION_ITEM_INT(it)) => {
+                let it = format!("{it:?}");
+                if !self.items.contains(&it) {
+                    self.items.push(it);
+                }
             }
             Some(MavMessage::STATUSTEXT(t)) => {
                 self.texts
@@ -213,6 +217,7 @@ fn one_flight_reaches_the_same_decisions_through_every_driver() {
     report.decisions.iter().for_each(|d| replayed.decision(d));
     replayed.uploads = Some(report.uploads.clone());
     replayed.texts = report.status_texts.clone();
+    assert!(report.inbound > 1000, "{} inbound frames", report.inbound);
     assert_eq!(report.decisions.first(), Some(&live.decision));
     assert_eq!(report.uploads, live.uploads, "uploaded waypoints identical");
     assert!(!live.uploads.is_empty());
@@ -228,6 +233,7 @@ fn one_flight_reaches_the_same_decisions_through_every_driver() {
         "replay: the decision STATUSTEXTs the live flight sent"
     );
     assert!(!flown.decision_texts().is_empty());
+    assert!(flown.items.len() > 5, "the survey's and the plan's items");
     for (name, run) in &drivers {
         assert_eq!(run.decisions, replayed.decisions, "{name}: decisions");
         if let Some(uploads) = &run.uploads {
@@ -240,6 +246,12 @@ fn one_flight_reaches_the_same_decisions_through_every_driver() {
             "{name}: decision STATUSTEXTs"
         );
         assert_eq!(run.items, flown.items, "{name}: mission items on the wire");
+        eprintln!(
+            "{name}: {} decisions, {} STATUSTEXTs, {} mission items as flown",
+            run.decisions.len(),
+            run.texts.len(),
+            run.items.len()
+        );
     }
     std::fs::remove_dir_all(&dir).ok();
 }
