@@ -42,7 +42,7 @@ impl Default for LinkConfig {
     fn default() -> Self {
         LinkConfig {
             connect: "udpout:127.0.0.1:14560".into(),
-            compid: 195,
+            compid: sightline_mavlink::dialect::MavComponent::MAV_COMP_ID_PATHPLANNER as u8,
             target_system: 0,
             heartbeat_hz: 1.0,
             heartbeat_timeout_s: 3.0,

@@ -5,7 +5,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use super::DaemonError;
-use sightline_mavlink::frame::{Frame, FrameDecoder, STX_V1, STX_V2};
+use sightline_mavlink::frame::{Frame, FrameDecoder, IFLAG_SIGNED, SIGNATURE_LEN, STX_V1, STX_V2};
 
 /// Appends frames to a `.tlog`.
 pub struct TlogWriter {
@@ -66,7 +66,9 @@ pub fn read(bytes: &[u8]) -> (Vec<TlogRecord>, u64) {
         let rest = &bytes[i + 8..];
         let len = match rest.first() {
             Some(&STX_V2) if rest.len() >= 3 => {
-                10 + usize::from(rest[1]) + 2 + if rest[2] & 1 != 0 { 13 } else { 0 }
+                let signed = rest[2] & IFLAG_SIGNED != 0;
+                // Header, payload, checksum, and the signature when flagged.
+                10 + usize::from(rest[1]) + 2 + if signed { SIGNATURE_LEN } else { 0 }
             }
             Some(&STX_V1) if rest.len() >= 2 => 6 + usize::from(rest[1]) + 2,
             _ => {
