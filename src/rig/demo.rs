@@ -231,7 +231,7 @@ fn decode_all(dec: &mut FrameDecoder, bytes: &[u8]) -> Vec<Frame> {
 
 /// The pipeline inline, timed for the demo's report and `bench daemon` (wall ms per odometry
 /// sample and per plan, when the last plan began), keeping the latest odometry sample.
-pub struct TimedPipeline {
+struct TimedPipeline {
     /// The pipeline.
     pub pipeline: Pipeline,
     odometry_ms: Vec<f64>,
