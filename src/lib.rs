@@ -14,7 +14,9 @@
 //! The re-exports below keep one path per item for the binary, the integration tests and the
 //! fuzz harness.
 
-pub use sightline_core::{candidates, estimation, evaluate, io, perception, planning, scenario};
+pub use sightline_core::{
+    candidates, estimation, evaluate, io, perception, planning, scenario, stats,
+};
 pub use sightline_daemon as daemon;
 pub use sightline_mavlink as mav;
 pub use sightline_sitl as sitl;

@@ -12,6 +12,7 @@ use sightline::estimation::smoother::SmootherParams;
 use sightline::perception::IdentificationMode;
 use sightline::rig::demo::{Flight, demo_config};
 use sightline::sitl::world::World;
+use sightline::stats::percentile;
 
 use super::procfs::{cpu_s, peak_rss_mb};
 
@@ -308,13 +309,6 @@ fn stages(f: &mut Flight) -> anyhow::Result<(f64, f64, f64)> {
     Planner::plan(&belief, &candidates, goal, &params)?;
     let planner_ms = t.elapsed().as_secs_f64() * 1e3;
     Ok((chi2_left_rel, marginals_ms, planner_ms))
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
 /// Runs the benchmark.

@@ -13,7 +13,8 @@ use sightline::estimation::smoother::SmootherParams;
 use sightline::estimation::smoother::bench::run_online;
 use sightline::estimation::synthetic::SyntheticParams;
 use sightline::io::Dataset;
-use sightline::io::pipeline::{InitMode, SolveOptions, percentile, run_incremental, solve_dataset};
+use sightline::io::pipeline::{InitMode, SolveOptions, run_incremental, solve_dataset};
+use sightline::stats::percentile;
 
 use super::smoother_args::{Preset, SmootherArgs};
 use super::solve::WallClock;

@@ -10,8 +10,9 @@ use anyhow::{Context, bail};
 use sightline::estimation::smoother::{Engine, SmootherParams};
 use sightline::estimation::solver::{Clock, Method};
 use sightline::estimation::{Key, Values, Variable};
-use sightline::io::pipeline::{InitMode, SolveOptions, SolveOutcome, percentile, solve_dataset};
+use sightline::io::pipeline::{InitMode, SolveOptions, SolveOutcome, solve_dataset};
 use sightline::io::{Dataset, with_values, write_g2o, write_tum};
+use sightline::stats::percentile;
 
 use super::smoother_args::{Preset, SmootherArgs};
 

@@ -11,6 +11,7 @@
 //! - [`scenario`]: the thesis experiment, with figure rendering to strings.
 //! - [`evaluate`]: the Monte Carlo evaluation of planners against a simulated reality.
 //! - [`io`]: graph files (g2o, GTSAM formats) and trajectories (TUM).
+//! - [`stats`]: the one percentile every report uses.
 
 pub mod candidates;
 pub mod estimation;
@@ -19,3 +20,4 @@ pub mod io;
 pub mod perception;
 pub mod planning;
 pub mod scenario;
+pub mod stats;

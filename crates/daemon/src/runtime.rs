@@ -73,43 +73,35 @@ fn link_err(endpoint: &str, e: impl std::fmt::Display) -> DaemonError {
 }
 
 impl Conn {
+    /// Opens `connect` as the shared endpoint grammar parses it (`sightline_mavlink::endpoint`);
+    /// a companion dials out or listens on UDP, dials TCP, or opens a serial port.
     async fn open(connect: &str) -> Result<Self, DaemonError> {
-        let (scheme, rest) = connect
-            .split_once(':')
-            .ok_or_else(|| link_err(connect, "expected udpin:, udpout:, tcp: or serial:"))?;
-        let rest = rest.strip_prefix("//").unwrap_or(rest);
-        match scheme {
-            "udpin" | "udpout" => {
-                let ep: Endpoint = connect.parse().map_err(|e| link_err(connect, e))?;
+        let ep: Endpoint = connect.parse().map_err(|e| link_err(connect, e))?;
+        match ep {
+            Endpoint::UdpIn(_) | Endpoint::UdpOut(_) => {
                 // The link's own encoder is unused: frames are encoded with our learned sysid.
                 let l = UdpLink::open(ep, 0, 0)
                     .await
                     .map_err(|e| link_err(connect, e))?;
                 Ok(Conn::Udp(l))
             }
-            "tcp" | "tcpout" => {
-                let s = tokio::net::TcpStream::connect(rest)
+            Endpoint::TcpOut(addr) => {
+                let s = tokio::net::TcpStream::connect(addr)
                     .await
                     .map_err(|e| link_err(connect, e))?;
                 s.set_nodelay(true).ok();
                 let (r, w) = s.into_split();
                 Ok(Self::stream(Box::new(r), Box::new(w)))
             }
-            "serial" => {
-                let (dev, baud) = rest
-                    .rsplit_once(':')
-                    .ok_or_else(|| link_err(connect, "expected serial:DEVICE:BAUD"))?;
-                let baud: u32 = baud
-                    .parse()
-                    .map_err(|_| link_err(connect, format!("baud {baud:?} is not a number")))?;
-                let port = tokio_serial::SerialStream::open(&tokio_serial::new(dev, baud))
+            Endpoint::Serial { device, baud } => {
+                let port = tokio_serial::SerialStream::open(&tokio_serial::new(&device, baud))
                     .map_err(|e| link_err(connect, e))?;
                 let (r, w) = tokio::io::split(port);
                 Ok(Self::stream(Box::new(r), Box::new(w)))
             }
-            other => Err(link_err(
+            Endpoint::TcpIn(_) => Err(link_err(
                 connect,
-                format!("unknown scheme {other:?} (udpin, udpout, tcp, serial)"),
+                "a companion dials its flight controller: use tcp:HOST:PORT, udpin:, udpout: or serial:",
             )),
         }
     }

@@ -4,6 +4,8 @@
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
+use crate::stats::percentile;
+
 use super::run::WorldRecord;
 
 /// A choice within this fraction of the best realised cost counts as right.
@@ -63,16 +65,6 @@ pub struct Tally {
     planners: BTreeMap<String, PlannerTally>,
     /// Per planner, the world where it lost most: (regret, index, world seed).
     worst: BTreeMap<String, (f64, u64, u64)>,
-}
-
-/// Linear-interpolation percentile (`q` in [0, 1]) of sorted values; NaN when empty.
-pub fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let pos = q * (sorted.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
 fn sorted(v: &[f64]) -> Vec<f64> {
@@ -235,14 +227,4 @@ impl Summary {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn percentiles_interpolate() {
-        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
-        assert_eq!(percentile(&v, 0.5), 3.0);
-        assert_eq!(percentile(&v, 0.0), 1.0);
-        assert_eq!(percentile(&v, 1.0), 5.0);
-        assert!((percentile(&v, 0.95) - 4.8).abs() < 1e-12);
-        assert!(percentile(&[], 0.5).is_nan());
-    }
 }

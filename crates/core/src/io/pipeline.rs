@@ -418,20 +418,6 @@ pub fn staged_initial_values(
     Ok((estimate, stages))
 }
 
-/// Percentile `q ∈ [0, 1]` of `v` by linear interpolation between order statistics (numpy's
-/// default), `NaN` for an empty slice: one definition for every timing statistic sightline
-/// prints.
-pub fn percentile(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let pos = q.clamp(0.0, 1.0) * (s.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    s[lo] + (s[hi] - s[lo]) * (pos - lo as f64)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -465,15 +451,6 @@ mod tests {
         };
         assert!((l.0 - nalgebra::Vector2::new(3.0, 0.0)).norm() < 1e-15);
         assert_eq!(new.len(), 2);
-    }
-
-    #[test]
-    fn percentile_interpolates_like_numpy() {
-        let v = [4.0, 1.0, 3.0, 2.0];
-        assert_eq!(percentile(&v, 0.5), 2.5);
-        assert_eq!(percentile(&v, 1.0), 4.0);
-        assert!((percentile(&v, 0.99) - 3.97).abs() < 1e-12);
-        assert!(percentile(&[], 0.5).is_nan());
     }
 
     #[test]

@@ -556,6 +556,9 @@ fn update<const FMA: bool>(
 /// of 4 or 8 columns past `n` into the padding, never past the stride.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
+    //! Each kernel checks the bounds its pointer arithmetic relies on with `assert!` at entry,
+    //! in release builds too: a handful of comparisons per call against a loop over a whole
+    //! row block, so a wrong size is a panic, never an out-of-bounds read or write.
     use std::arch::x86_64::*;
 
     /// Rows `r0..r0+3` of `w`: `w[r0+a][j] = Σ_k h[a][k]·p[src[k]][j]` for j < n (rounded up to
@@ -571,13 +574,13 @@ mod avx2 {
         w: &mut [f64],
         r0: usize,
     ) {
-        debug_assert!(s.is_multiple_of(8) && n <= s && (r0 + 3) * s <= w.len());
-        debug_assert!(src.iter().all(|&k| (k + 1) * s <= p.len()));
+        assert!(s.is_multiple_of(8) && n <= s && (r0 + 3) * s <= w.len());
+        assert!(src.iter().all(|&k| (k + 1) * s <= p.len()));
         let pp = p.as_ptr();
         let wp = w.as_mut_ptr();
         let mut j = 0;
         while j < n {
-            // SAFETY: src[k] < s rows and j + 8 <= s columns (debug-asserted above); rows
+            // SAFETY: src[k] < s rows and j + 8 <= s columns (asserted above, in every build); rows
             // r0..r0+3 of w exist.
             unsafe {
                 let mut lo = [[_mm256_setzero_pd(); 2]; 3];
@@ -620,9 +623,7 @@ mod avx2 {
         l: &[f64],
         rows: usize,
     ) {
-        debug_assert!(
-            s.is_multiple_of(8) && n <= s && rows * s <= w.len() && rows * rows <= l.len()
-        );
+        assert!(s.is_multiple_of(8) && n <= s && rows * s <= w.len() && rows * rows <= l.len());
         let wp = w.as_mut_ptr();
         let mut j = 0;
         while j < n {
@@ -669,7 +670,7 @@ mod avx2 {
     /// the padding.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn mirror_lower(p: &mut [f64], s: usize, n: usize) {
-        debug_assert!(s.is_multiple_of(8) && n <= s && s * s <= p.len());
+        assert!(s.is_multiple_of(8) && n <= s && s * s <= p.len());
         let pp = p.as_mut_ptr();
         let nb = n.div_ceil(4) * 4;
         let mut i = 0;
@@ -722,7 +723,7 @@ mod avx2 {
         y: &[f64],
         rows: usize,
     ) {
-        debug_assert!(s.is_multiple_of(8) && n <= s && s * s <= p.len() && rows * s <= y.len());
+        assert!(s.is_multiple_of(8) && n <= s && s * s <= p.len() && rows * s <= y.len());
         let pp = p.as_mut_ptr();
         let yp = y.as_ptr();
         let mut i0 = 0;

@@ -7,7 +7,7 @@ use crate::estimation::factor::Graph;
 use crate::estimation::solver::{Method, SolverParams, solve};
 use crate::estimation::synthetic::{OnlineSequence, SyntheticParams};
 use crate::estimation::values::Values;
-use crate::io::pipeline::percentile;
+use crate::stats::percentile;
 
 /// Updates per statistics window: "at N keyframes" means the `WINDOW` updates ending with
 /// keyframe N.
