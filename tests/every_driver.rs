@@ -197,6 +197,8 @@ fn one_flight_reaches_the_same_decisions_through_every_driver() {
         tlog: Some(tlog_path.clone()),
         config: None,
         smoother: SmootherParams::default(),
+        camera: None,
+        save_frames: None,
     })
     .unwrap();
     assert_eq!(live.chosen, "T2");
