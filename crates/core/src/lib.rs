@@ -13,6 +13,8 @@
 //! - [`io`]: graph files (g2o, GTSAM formats) and trajectories (TUM).
 //! - [`stats`]: the one percentile every report uses.
 
+#![warn(missing_docs)]
+
 pub mod candidates;
 pub mod estimation;
 pub mod evaluate;

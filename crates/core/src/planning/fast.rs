@@ -556,9 +556,9 @@ fn update<const FMA: bool>(
 /// of 4 or 8 columns past `n` into the padding, never past the stride.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    //! Each kernel checks the bounds its pointer arithmetic relies on with `assert!` at entry,
-    //! in release builds too: a handful of comparisons per call against a loop over a whole
-    //! row block, so a wrong size is a panic, never an out-of-bounds read or write.
+    // Each kernel checks the bounds its pointer arithmetic relies on with `assert!` at entry,
+    // in release builds too: a handful of comparisons per call against a loop over a whole row
+    // block, so a wrong size is a panic, never an out-of-bounds read or write.
     use std::arch::x86_64::*;
 
     /// Rows `r0..r0+3` of `w`: `w[r0+a][j] = Σ_k h[a][k]·p[src[k]][j]` for j < n (rounded up to
