@@ -223,4 +223,3 @@ impl Summary {
         s
     }
 }
-
