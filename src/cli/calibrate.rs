@@ -58,12 +58,7 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
     };
     let camera = CameraParams::default();
     let intrinsics = sightline::sitl::appearance::ImageParams::for_camera(&camera).intrinsics;
-    let total = grid.seeds.len()
-        * grid.reference_azimuth_deg.len()
-        * grid.d_azimuth_deg.len()
-        * grid.d_elevation_deg.len()
-        * grid.range_ratio.len();
-    let bar = indicatif::ProgressBar::new(total as u64);
+    let bar = indicatif::ProgressBar::new(grid.queries() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "calibrate {bar:40} {pos}/{len} queries, {eta} left",

@@ -12,10 +12,11 @@ use serde::Serialize;
 use sightline_core::scenario::svg::{Line, Plot, VLine};
 use sightline_render::{BoxObject, CameraPose, Intrinsics, Renderer, Scene, SensorParams};
 pub use sightline_vision::MatcherParams;
-use sightline_vision::{ImageView, Matcher, PixelBox, TrackId, ViewStore};
+use sightline_vision::{ImageView, Matcher, TrackId, ViewStore};
 
 use super::SitlError;
 use super::appearance::DEFAULT_BOX_M;
+use super::sift::matcher_region;
 
 /// The grid and the samples of a calibration run.
 #[derive(Clone, Debug, PartialEq)]
@@ -54,6 +55,15 @@ impl CalibrationGrid {
             seeds: vec![1, 2, 3, 4],
             distractors: 3,
         }
+    }
+
+    /// Queries the grid makes.
+    pub fn queries(&self) -> usize {
+        self.seeds.len()
+            * self.reference_azimuth_deg.len()
+            * self.d_azimuth_deg.len()
+            * self.d_elevation_deg.len()
+            * self.range_ratio.len()
     }
 
     /// A small grid for tests: Δazimuth 0–90° by 10°, Δelevation 0 and 30°, range ratio 1,
@@ -161,15 +171,6 @@ fn view(target: Vector3<f64>, range_m: f64, az_deg: f64, el_deg: f64) -> CameraP
     CameraPose::look_at(p, target)
 }
 
-fn region(b: sightline_render::PixelBox) -> PixelBox {
-    PixelBox {
-        u_min: f64::from(b.u_min) - 0.5,
-        v_min: f64::from(b.v_min) - 0.5,
-        u_max: f64::from(b.u_max) + 0.5,
-        v_max: f64::from(b.v_max) + 0.5,
-    }
-}
-
 /// Runs the grid with `matcher` on images of `intrinsics`. `progress` is called after each
 /// query with (done, total).
 pub fn run(
@@ -182,11 +183,7 @@ pub fn run(
     let mut renderer = Renderer::new();
     let sensor = SensorParams::default();
     let min_visible_px = 64;
-    let total = grid.seeds.len()
-        * grid.reference_azimuth_deg.len()
-        * grid.d_azimuth_deg.len()
-        * grid.d_elevation_deg.len()
-        * grid.range_ratio.len();
+    let total = grid.queries();
     let mut done = 0;
     let mut samples = Vec::with_capacity(total);
     for &seed in &grid.seeds {
@@ -225,7 +222,7 @@ pub fn run(
                     continue;
                 };
                 let img = ImageView::new(f.image.width, f.image.height, &f.image.data)?;
-                let feats = matcher.extract(img, region(b))?;
+                let feats = matcher.extract(img, matcher_region(b))?;
                 store.insert(
                     TrackId(k as u32 + 1),
                     [ref_los.x, ref_los.y, ref_los.z],
@@ -253,7 +250,7 @@ pub fn run(
                             Some(b) => {
                                 let img =
                                     ImageView::new(f.image.width, f.image.height, &f.image.data)?;
-                                let feats = matcher.extract(img, region(b))?;
+                                let feats = matcher.extract(img, matcher_region(b))?;
                                 let id = matcher.identify(&feats, &store)?;
                                 match id.best {
                                     Some(m) if m.track_id == TrackId(1) => {

@@ -128,6 +128,18 @@ impl std::fmt::Debug for SiftFrontEnd {
     }
 }
 
+/// The matcher's region for a rendered pixel box. Render boxes are inclusive pixel indices with
+/// centres at i + 0.5; the matcher's pixel centres sit at integers, so pixel i spans
+/// [i − 0.5, i + 0.5).
+pub(crate) fn matcher_region(b: sightline_render::PixelBox) -> PixelBox {
+    PixelBox {
+        u_min: f64::from(b.u_min) - 0.5,
+        v_min: f64::from(b.v_min) - 0.5,
+        u_max: f64::from(b.u_max) + 0.5,
+        v_max: f64::from(b.v_max) + 0.5,
+    }
+}
+
 /// splitmix64: a frame's render seed from the flight's seed and its time, so a frame's noise
 /// does not depend on which frames were rendered before it.
 fn mix(seed: u64, t: u64) -> u64 {
@@ -229,15 +241,7 @@ impl SiftFrontEnd {
     ) -> Result<sightline_vision::Features, SitlError> {
         let img = &frame.image;
         let view = ImageView::new(img.width, img.height, &img.data)?;
-        // Render boxes are inclusive pixel indices with centres at i + 0.5; the matcher's pixel
-        // centres sit at integers, so pixel i spans [i − 0.5, i + 0.5).
-        let region = PixelBox {
-            u_min: f64::from(b.u_min) - 0.5,
-            v_min: f64::from(b.v_min) - 0.5,
-            u_max: f64::from(b.u_max) + 0.5,
-            v_max: f64::from(b.v_max) + 0.5,
-        };
-        Ok(self.matcher.extract(view, region)?)
+        Ok(self.matcher.extract(view, matcher_region(b))?)
     }
 
     /// One camera frame: detections of every landmark in view, in world order.
